@@ -1,0 +1,9 @@
+//! Scoring descriptors: exact retrieval, the recall protocols, continual-learning metrics and
+//! the non-learned Scan Context baseline.
+
+pub mod benchmark;
+pub mod export;
+pub mod knn;
+pub mod metrics;
+pub mod recall;
+pub mod scancontext;

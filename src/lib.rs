@@ -1,0 +1,15 @@
+//! ccl: continual contrastive learning for LiDAR place recognition.
+//!
+//! The crate is organised as the pipeline it implements: [`sim`] writes a synthetic
+//! multi-domain benchmark in the real datasets' formats, [`data`] loads any benchmark in those
+//! formats into training tuples and evaluation sets, and [`eval`] scores global descriptors
+//! with the paper's recall protocols and continual-learning metrics.
+
+pub mod data;
+pub mod error;
+pub mod eval;
+pub mod fsutil;
+pub mod inspect;
+pub mod sim;
+
+pub use error::{Error, Result};
