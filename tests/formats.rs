@@ -238,3 +238,13 @@ fn missing_data_and_bad_protocols_are_config_errors() {
     let e = err_of(Protocol::load(&path));
     assert!(e.contains("protocol.toml") && e.contains("colour"), "{e}");
 }
+
+#[test]
+fn shipped_protocols_parse() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/protocols");
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let path = e.unwrap().path();
+        let p = Protocol::load(&path).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(p.environments.len(), 4, "{}", path.display());
+    }
+}

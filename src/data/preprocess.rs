@@ -101,26 +101,38 @@ pub fn voxel_downsample(points: &[[f32; 3]], voxel: f32) -> Cloud {
     out
 }
 
-/// Voxel-downsamples to at most `n` points, choosing (by bisection) the smallest voxel size
-/// that gets there, so the result keeps as much detail as `n` allows.
+/// Number of voxels of edge `voxel` that hold a point.
+fn occupied_voxels(points: &[[f32; 3]], voxel: f32, keys: &mut Vec<u64>) -> usize {
+    keys.clear();
+    keys.extend(points.iter().map(|p| {
+        let k = |v: f32| ((v / voxel).floor() as i64 + (1 << 20)) as u64 & 0x1F_FFFF;
+        k(p[0]) << 42 | k(p[1]) << 21 | k(p[2])
+    }));
+    keys.sort_unstable();
+    keys.dedup();
+    keys.len()
+}
+
+/// Voxel-downsamples to at most `n` points, choosing (by bisection on a log scale) the
+/// smallest voxel size that gets there, so the result keeps as much detail as `n` allows.
 pub fn downsample_to(points: &[[f32; 3]], n: usize) -> Cloud {
     if points.len() <= n {
         return points.to_vec();
     }
-    let (mut lo, mut hi) = (1e-3f32, 1.0f32);
     let extent = bounding_extent(points);
-    hi = hi.max(extent);
-    let mut best = voxel_downsample(points, hi);
-    for _ in 0..18 {
+    // Voxel counts are only counted while searching (cheap u64 keys); centroids once at the end.
+    let (mut lo, mut hi) = (extent * 1e-5, extent.max(1e-3));
+    let mut keys = Vec::with_capacity(points.len());
+    for _ in 0..14 {
         let mid = (lo * hi).sqrt();
-        let d = voxel_downsample(points, mid);
-        if d.len() <= n {
+        if occupied_voxels(points, mid, &mut keys) <= n {
             hi = mid;
-            best = d;
         } else {
             lo = mid;
         }
     }
+    let best = voxel_downsample(points, hi);
+    debug_assert!(best.len() <= n);
     best
 }
 

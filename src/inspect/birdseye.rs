@@ -48,7 +48,7 @@ fn encode(img: &RgbImage) -> Vec<u8> {
     bytes.into_inner()
 }
 
-/// Writes `<env>.png` (a strip of `per_env` test clouds spread over the set) for every
+/// Writes `<env>.png` (a strip of `per_env` test clouds from different places) for every
 /// environment, and `overview.png` with all strips stacked in protocol order.
 pub fn write_birdseye(
     dir: &Path,
@@ -75,7 +75,8 @@ pub fn write_birdseye(
         let mut strip = RgbImage::from_pixel(TILE * per_env as u32, TILE, Rgb([16, 16, 16]));
         let n = set.clouds.len();
         for k in 0..per_env.min(n) {
-            let i = (k * n) / per_env.min(n);
+            // Golden-ratio steps spread the picks over runs and over places within a run.
+            let i = (((k as f64 * 0.618_034 + 0.1).fract()) * n as f64) as usize;
             draw(&mut strip, &set.clouds[i], k as u32 * TILE, 0);
             draw(
                 &mut overview,

@@ -283,6 +283,58 @@ impl Ground {
     }
 }
 
+/// The ground sampled on a 1 m grid: ray marching interpolates it bilinearly instead of
+/// evaluating the analytic terrain (sines) at every step.
+struct HeightGrid {
+    cols: usize,
+    rows: usize,
+    height: Vec<f32>,
+    water: Vec<bool>,
+}
+
+impl HeightGrid {
+    const CELL: f32 = 1.0;
+
+    fn new(ground: &Ground, extent: [f32; 2]) -> HeightGrid {
+        let cols = (extent[0] / Self::CELL).ceil() as usize + 2;
+        let rows = (extent[1] / Self::CELL).ceil() as usize + 2;
+        let mut height = Vec::with_capacity(cols * rows);
+        let mut water = Vec::with_capacity(cols * rows);
+        for r in 0..rows {
+            for c in 0..cols {
+                let (h, w) = ground.height(c as f32 * Self::CELL, r as f32 * Self::CELL);
+                height.push(h);
+                water.push(w);
+            }
+        }
+        HeightGrid {
+            cols,
+            rows,
+            height,
+            water,
+        }
+    }
+
+    /// Interpolated height and water flag, or `None` outside the grid.
+    fn sample(&self, x: f32, y: f32) -> Option<(f32, bool)> {
+        let (fx, fy) = (x / Self::CELL, y / Self::CELL);
+        if fx < 0.0 || fy < 0.0 {
+            return None;
+        }
+        let (c, r) = (fx as usize, fy as usize);
+        if c + 1 >= self.cols || r + 1 >= self.rows {
+            return None;
+        }
+        let (tx, ty) = (fx - c as f32, fy - r as f32);
+        let k = r * self.cols + c;
+        let h = &self.height;
+        let top = h[k] + (h[k + 1] - h[k]) * tx;
+        let bottom = h[k + self.cols] + (h[k + self.cols + 1] - h[k + self.cols]) * tx;
+        let nearest = k + (tx > 0.5) as usize + if ty > 0.5 { self.cols } else { 0 };
+        Some((top + (bottom - top) * ty, self.water[nearest]))
+    }
+}
+
 /// What a ray hit.
 #[derive(Clone, Copy, Debug)]
 pub struct Hit {
@@ -304,6 +356,7 @@ pub struct World {
     cell_items: Vec<u32>,
     max_height: f32,
     ground_lipschitz: f32,
+    height_grid: HeightGrid,
 }
 
 impl World {
@@ -347,6 +400,7 @@ impl World {
         let max_height = objects.iter().map(|o| o.shape.top()).fold(0.0f32, f32::max)
             + ground.waves.iter().map(|w| w.0.abs()).sum::<f32>();
         let ground_lipschitz = ground.lipschitz();
+        let height_grid = HeightGrid::new(&ground, extent);
         World {
             ground,
             objects,
@@ -358,6 +412,7 @@ impl World {
             cell_items: items,
             max_height,
             ground_lipschitz,
+            height_grid,
         }
     }
 
@@ -463,6 +518,12 @@ impl World {
         }
     }
 
+    fn ground_at(&self, x: f32, y: f32) -> (f32, bool) {
+        self.height_grid
+            .sample(x, y)
+            .unwrap_or_else(|| self.ground.height(x, y))
+    }
+
     /// Marches the ray against the height field. `None`: no ground before `t_max`;
     /// `Some(None)`: the ray hits water (no return); `Some(Some(hit))`: ground.
     fn cast_ground(&self, o: V3, d: V3, t_max: f32) -> Option<Option<Hit>> {
@@ -474,15 +535,15 @@ impl World {
         let mut t = 0.0f32;
         for _ in 0..200 {
             let (x, y, z) = (o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]);
-            let (h, water) = self.ground.height(x, y);
+            let (h, water) = self.ground_at(x, y);
             let gap = z - h;
             if gap < 0.005 {
                 if water {
                     return Some(None);
                 }
                 let e = 0.5;
-                let hx = self.ground.height(x + e, y).0 - self.ground.height(x - e, y).0;
-                let hy = self.ground.height(x, y + e).0 - self.ground.height(x, y - e).0;
+                let hx = self.ground_at(x + e, y).0 - self.ground_at(x - e, y).0;
+                let hy = self.ground_at(x, y + e).0 - self.ground_at(x, y - e).0;
                 let normal = normalize([-hx / (2.0 * e), -hy / (2.0 * e), 1.0]);
                 return Some(Some(Hit {
                     t,
