@@ -5,11 +5,16 @@
 //! formats into training tuples and evaluation sets, and [`eval`] scores global descriptors
 //! with the paper's recall protocols and continual-learning metrics.
 
+pub mod backend;
+pub mod bench;
 pub mod data;
 pub mod error;
 pub mod eval;
+pub mod experiment;
 pub mod fsutil;
 pub mod inspect;
+pub mod learn;
+pub mod model;
 pub mod sim;
 
 pub use error::{Error, Result};

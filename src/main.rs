@@ -1,10 +1,14 @@
 //! The `ccl` command line. Each subcommand is a thin shell around the library.
 
 use anyhow::Context;
+use ccl::backend::BackendKind;
 use ccl::data::environment::{load_all, LoadParts};
 use ccl::data::protocol::Protocol;
-use ccl::eval::benchmark::{evaluate_environments, recall_table, DescriptorKind};
+use ccl::eval::benchmark::{
+    evaluate_checkpoint, evaluate_environments, recall_table, DescriptorKind,
+};
 use ccl::eval::export::{write_export, write_recall_json};
+use ccl::experiment::runner::RunOptions;
 use ccl::inspect::{birdseye::write_birdseye, summary};
 use ccl::sim::{generate, GenerateOptions, Preset};
 use clap::{Parser, Subcommand};
@@ -35,16 +39,57 @@ enum Command {
         #[arg(long, default_value_t = 4096)]
         points: usize,
     },
+    /// Run an experiment file: every variant × backbone × seed through the continual protocol.
+    Run {
+        experiment: PathBuf,
+        /// Run on this synthetic preset instead of the experiment's benchmark.
+        #[arg(long, value_enum)]
+        preset: Option<Preset>,
+        #[arg(long, value_enum)]
+        backend: Option<BackendKind>,
+        /// Output folder (default results/<experiment name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Inspect the registered backbones.
+    Model {
+        #[command(subcommand)]
+        command: ModelCommand,
+    },
+    /// Inference and training throughput and peak memory of a backbone on a backend.
+    Bench {
+        #[arg(long, default_value = "pointnetvlad-small")]
+        backbone: String,
+        #[arg(long, value_enum)]
+        backend: Option<BackendKind>,
+        /// Clouds per batch (pairs × 2).
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 5)]
+        iterations: usize,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Inspect a benchmark.
     Data {
         #[command(subcommand)]
         command: DataCommand,
     },
-    /// Score a descriptor on every environment of a protocol.
+    /// Score a descriptor (Scan Context, or a trained checkpoint) on every environment.
     Eval {
         protocol: PathBuf,
+        #[arg(
+            long,
+            value_enum,
+            required_unless_present = "checkpoint",
+            conflicts_with = "checkpoint"
+        )]
+        descriptor: Option<DescriptorKind>,
+        /// A checkpoint written by `ccl run` (`cells/<cell>/step<k>.bpk`).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
         #[arg(long, value_enum)]
-        descriptor: DescriptorKind,
+        backend: Option<BackendKind>,
         /// Write the recalls as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -52,6 +97,14 @@ enum Command {
         #[arg(long)]
         export: Option<PathBuf>,
     },
+}
+
+#[derive(Subcommand)]
+enum ModelCommand {
+    /// The parameter table of a registered backbone and its parameter count.
+    Summary { name: String },
+    /// The registered backbones.
+    List,
 }
 
 #[derive(Subcommand)]
@@ -135,14 +188,79 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
         },
+        Command::Run {
+            experiment,
+            preset,
+            backend,
+            out,
+        } => {
+            let opts = RunOptions {
+                preset,
+                backend: BackendKind::resolve(backend)?,
+                out,
+                data_root: PathBuf::from("data"),
+                progress: true,
+            };
+            let (dir, _) = ccl::experiment::runner::run(&experiment, &opts)?;
+            print!(
+                "{}",
+                std::fs::read_to_string(dir.join("table.md")).unwrap_or_default()
+            );
+        }
+        Command::Model { command } => match command {
+            ModelCommand::Summary { name } => {
+                let entry = ccl::model::backbone(&name)?;
+                let device = BackendKind::resolve(None)?.device()?;
+                let model = (entry.build)(&device);
+                println!(
+                    "{}: {} ({} points per cloud)",
+                    entry.name, entry.description, entry.points
+                );
+                print!("{}", ccl::model::summary::table(&model));
+            }
+            ModelCommand::List => {
+                for e in ccl::model::REGISTRY {
+                    println!("{:<20} {}", e.name, e.description);
+                }
+            }
+        },
+        Command::Bench {
+            backbone,
+            backend,
+            batch,
+            iterations,
+            json,
+        } => {
+            let r =
+                ccl::bench::bench(&backbone, BackendKind::resolve(backend)?, batch, iterations)?;
+            println!(
+                "{} on {}: batch {} × {} points: inference {:.1} clouds/s, training {:.1} clouds/s, peak RSS {:.0} MB",
+                r.backbone, r.backend, r.batch, r.points, r.infer_clouds_per_s, r.train_clouds_per_s, r.peak_rss_mb
+            );
+            if let Some(path) = json {
+                ccl::fsutil::write_atomic(
+                    &path,
+                    (serde_json::to_string_pretty(&r)? + "\n").as_bytes(),
+                )?;
+            }
+        }
         Command::Eval {
             protocol,
             descriptor,
+            checkpoint,
+            backend,
             json,
             export,
         } => {
             let envs = load(&protocol, LoadParts::TEST)?;
-            let result = evaluate_environments(&envs, descriptor);
+            let result = match (descriptor, checkpoint) {
+                (Some(kind), _) => evaluate_environments(&envs, kind),
+                (None, Some(ckpt)) => {
+                    let device = BackendKind::resolve(backend)?.device()?;
+                    evaluate_checkpoint(&envs, &ckpt, &device)?
+                }
+                (None, None) => unreachable!("clap requires one of them"),
+            };
             print!("{}", recall_table(&result.recalls));
             if let Some(path) = json {
                 write_recall_json(&path, &result.recalls).context("writing --json")?;
@@ -165,3 +283,9 @@ fn main() -> std::process::ExitCode {
         }
     }
 }
+
+/// Tensors of hundreds of megabytes are allocated and freed at a high rate; glibc's malloc hands
+/// such blocks back to the kernel each time (page faults and page zeroing then dominated a
+/// training step), mimalloc keeps and reuses them.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;

@@ -45,6 +45,24 @@ pub fn evaluate_environments(envs: &[Environment], kind: DescriptorKind) -> Eval
     }
 }
 
+/// Recall of a checkpoint written by `ccl run` (its sidecar names the backbone).
+pub fn evaluate_checkpoint(
+    envs: &[Environment],
+    path: &std::path::Path,
+    device: &burn::tensor::Device,
+) -> crate::Result<Evaluation> {
+    let meta = crate::model::checkpoint::meta(path)?;
+    let entry = crate::model::backbone(&meta.backbone)?;
+    let model = crate::model::checkpoint::load(path, &meta.backbone, device)?;
+    Ok(super::learned::evaluate_backbone(
+        &model,
+        entry.points,
+        envs,
+        64,
+        device,
+    ))
+}
+
 /// A plain-text table of recalls.
 pub fn recall_table(recalls: &[EnvironmentRecall]) -> String {
     let mut out = format!(

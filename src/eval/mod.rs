@@ -4,6 +4,7 @@
 pub mod benchmark;
 pub mod export;
 pub mod knn;
+pub mod learned;
 pub mod metrics;
 pub mod recall;
 pub mod scancontext;

@@ -1,0 +1,122 @@
+//! Choosing where tensors live.
+//!
+//! Model code never names a backend: Burn 0.22 keeps the backend inside the `Device`. This
+//! module turns `--backend` (or `BURN_DEVICE`) into a device, and turns "not built" or "no
+//! adapter" into one clear error instead of a panic deep inside a kernel.
+
+use crate::error::{Error, Result};
+use burn::tensor::{Device, Tensor};
+
+/// A compute backend ccl can run on.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendKind {
+    /// Burn's pure-Rust CPU backend.
+    Flex,
+    /// The ndarray CPU backend.
+    Ndarray,
+    /// wgpu (Vulkan, Metal, DX12; Mesa's lavapipe on machines without a GPU).
+    Wgpu,
+    /// CUDA (build with `--features cuda`).
+    Cuda,
+}
+
+impl BackendKind {
+    /// The CPU backend used when none is named: the faster one in `ccl bench` on the reference
+    /// machine (see the README).
+    pub const DEFAULT: BackendKind = BackendKind::Flex;
+
+    pub fn name(self) -> &'static str {
+        match self {
+            BackendKind::Flex => "flex",
+            BackendKind::Ndarray => "ndarray",
+            BackendKind::Wgpu => "wgpu",
+            BackendKind::Cuda => "cuda",
+        }
+    }
+
+    /// `--backend` if given, else `BURN_DEVICE`, else [`BackendKind::DEFAULT`].
+    pub fn resolve(cli: Option<BackendKind>) -> Result<BackendKind> {
+        if let Some(b) = cli {
+            return Ok(b);
+        }
+        match std::env::var("BURN_DEVICE") {
+            Ok(v) => match v.to_lowercase().as_str() {
+                "flex" => Ok(BackendKind::Flex),
+                "ndarray" => Ok(BackendKind::Ndarray),
+                "wgpu" | "vulkan" => Ok(BackendKind::Wgpu),
+                "cuda" => Ok(BackendKind::Cuda),
+                other => Err(Error::Invalid(format!(
+                    "BURN_DEVICE={other} is not a backend ccl runs on (flex, ndarray, wgpu, cuda)"
+                ))),
+            },
+            Err(_) => Ok(BackendKind::DEFAULT),
+        }
+    }
+
+    /// A device of this backend, checked to work.
+    pub fn device(self) -> Result<Device> {
+        let device = self.unchecked_device()?;
+        probe(&device).map_err(|cause| {
+            Error::Invalid(format!(
+                "backend {} is not usable here: {cause}{}",
+                self.name(),
+                match self {
+                    BackendKind::Wgpu => " (no GPU adapter: install a Vulkan driver, e.g. `apt-get install mesa-vulkan-drivers`, or use --backend flex)",
+                    BackendKind::Cuda => " (no CUDA device or driver: use --backend flex or wgpu)",
+                    _ => "",
+                }
+            ))
+        })?;
+        Ok(device)
+    }
+
+    fn unchecked_device(self) -> Result<Device> {
+        let not_built = |feature: &str| {
+            Err(Error::Invalid(format!(
+                "backend {} is not built into this binary: rebuild with `--features {feature}`",
+                self.name()
+            )))
+        };
+        match self {
+            #[cfg(feature = "flex")]
+            BackendKind::Flex => Ok(Device::flex()),
+            #[cfg(feature = "ndarray")]
+            #[allow(deprecated)]
+            BackendKind::Ndarray => Ok(Device::ndarray()),
+            #[cfg(feature = "wgpu")]
+            BackendKind::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+            #[cfg(feature = "cuda")]
+            BackendKind::Cuda => Ok(Device::cuda(0)),
+            #[allow(unreachable_patterns)]
+            other => not_built(other.name()),
+        }
+    }
+}
+
+/// Runs one tiny computation, turning a backend panic (no adapter, no driver) into an error.
+fn probe(device: &Device) -> std::result::Result<(), String> {
+    let device = device.clone();
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let result = std::panic::catch_unwind(move || {
+        let t = Tensor::<1>::from_floats([1.0, 2.0], &device);
+        t.sum().into_scalar::<f32>()
+    });
+    std::panic::set_hook(previous);
+    match result {
+        Ok(v) if (v - 3.0).abs() < 1e-6 => Ok(()),
+        Ok(v) => Err(format!("probe computed {v} instead of 3")),
+        Err(p) => Err(p
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_else(|| "the backend failed to start".into())
+            .lines()
+            .next()
+            .unwrap_or_default()
+            .to_string()),
+    }
+}

@@ -1,0 +1,6 @@
+//! Experiments: files that declare variants × backbones × seeds over a protocol, the runner
+//! that executes them resumably, and the reports they write.
+
+pub mod config;
+pub mod report;
+pub mod runner;

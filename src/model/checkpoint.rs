@@ -1,0 +1,66 @@
+//! Checkpoints: a backbone's parameters (Burn's burnpack file, always of the evaluation-mode
+//! model) and a JSON sidecar naming the registered backbone they belong to.
+
+use super::{backbone, Backbone};
+use crate::error::{Error, IoContext, Result};
+use crate::fsutil::write_atomic;
+use burn::module::Module;
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    pub backbone: String,
+    pub parameters: usize,
+}
+
+fn meta_path(path: &Path) -> PathBuf {
+    path.with_extension("json")
+}
+
+/// Saves `model` (its evaluation-mode copy) to `path` (`.bpk`) and its sidecar (`.json`).
+pub fn save(model: &Backbone, name: &str, path: &Path) -> Result<()> {
+    let valid = model.valid();
+    let meta = CheckpointMeta {
+        backbone: name.to_string(),
+        parameters: valid.num_params(),
+    };
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).at(parent)?;
+    }
+    let tmp = path.with_extension("bpk.tmp");
+    valid
+        .save_file(&tmp)
+        .map_err(|e| Error::format(path, format!("cannot write checkpoint: {e}")))?;
+    std::fs::rename(&tmp, path).at(path)?;
+    write_atomic(
+        &meta_path(path),
+        serde_json::to_string_pretty(&meta).unwrap().as_bytes(),
+    )
+}
+
+/// Reads a checkpoint's sidecar.
+pub fn meta(path: &Path) -> Result<CheckpointMeta> {
+    let m = meta_path(path);
+    let text = std::fs::read_to_string(&m).at(&m)?;
+    serde_json::from_str(&text).map_err(|e| Error::format(&m, e.to_string()))
+}
+
+/// Loads a checkpoint into a freshly built backbone `name` on `device`.
+pub fn load(path: &Path, name: &str, device: &Device) -> Result<Backbone> {
+    let entry = backbone(name)?;
+    if !path.is_file() {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint"),
+        ));
+    }
+    (entry.build)(device).try_load_file(path).map_err(|e| {
+        Error::format(
+            path,
+            format!("does not fit backbone `{name}` (a checkpoint of another architecture?): {e}"),
+        )
+    })
+}

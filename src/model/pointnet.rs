@@ -1,0 +1,138 @@
+//! PointNet building blocks: the shared per-point MLP and the spatial transformer (T-Net).
+//!
+//! Per-point features are kept channel-major, [B, C, N] (the layout of PyTorch's Conv1d), so a
+//! per-point layer is one broadcast matmul, BatchNorm runs on its native [B, C, …] layout, and
+//! max-pooling over the points reduces the contiguous last axis — over the middle axis it was
+//! an order of magnitude slower on the CPU backends.
+
+use burn::module::{Module, Param};
+use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+/// A 1×1 convolution: the same affine map applied to every point, [B, C_in, N] → [B, C_out, N].
+#[derive(Module, Debug)]
+pub struct PointwiseConv {
+    weight: Param<Tensor<2>>,
+    bias: Param<Tensor<1>>,
+}
+
+impl PointwiseConv {
+    pub fn new(input: usize, output: usize, device: &Device) -> PointwiseConv {
+        // PyTorch's Conv1d / Linear default: U(−1/√fan_in, 1/√fan_in).
+        let bound = 1.0 / (input as f64).sqrt();
+        let init = Initializer::Uniform {
+            min: -bound,
+            max: bound,
+        };
+        PointwiseConv {
+            weight: init.init([output, input], device),
+            bias: init.init([output], device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let [o, _] = self.weight.dims();
+        self.weight.val().unsqueeze_dim::<3>(0).matmul(x) + self.bias.val().reshape([1, o, 1])
+    }
+}
+
+/// 1×1 conv → BatchNorm → ReLU for each consecutive pair of `widths`.
+#[derive(Module, Debug)]
+pub struct SharedMlp {
+    layers: Vec<PointwiseConv>,
+    norms: Vec<BatchNorm>,
+}
+
+impl SharedMlp {
+    pub fn new(widths: &[usize], device: &Device) -> SharedMlp {
+        let layers = widths
+            .windows(2)
+            .map(|w| PointwiseConv::new(w[0], w[1], device))
+            .collect();
+        let norms = widths[1..]
+            .iter()
+            .map(|&c| BatchNormConfig::new(c).init(device))
+            .collect();
+        SharedMlp { layers, norms }
+    }
+
+    /// [B, C_in, N] → [B, C_out, N].
+    pub fn forward(&self, mut x: Tensor<3>) -> Tensor<3> {
+        for (layer, norm) in self.layers.iter().zip(&self.norms) {
+            x = relu(norm.forward(layer.forward(x)));
+        }
+        x
+    }
+}
+
+/// Linear → BatchNorm → ReLU on row vectors.
+#[derive(Module, Debug)]
+pub struct DenseStack {
+    layers: Vec<Linear>,
+    norms: Vec<BatchNorm>,
+}
+
+impl DenseStack {
+    pub fn new(widths: &[usize], device: &Device) -> DenseStack {
+        DenseStack {
+            layers: widths
+                .windows(2)
+                .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+                .collect(),
+            norms: widths[1..]
+                .iter()
+                .map(|&c| BatchNormConfig::new(c).init(device))
+                .collect(),
+        }
+    }
+
+    /// [B, C_in] → [B, C_out].
+    pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
+        for (layer, norm) in self.layers.iter().zip(&self.norms) {
+            x = relu(norm.forward(layer.forward(x)));
+        }
+        x
+    }
+}
+
+/// Predicts a k×k transform of a cloud (or of its per-point features) from the cloud itself:
+/// per-point MLP, max-pool, two fully connected layers, and a last layer initialised to zero
+/// whose output is added to the identity, so training starts from "no transform".
+#[derive(Module, Debug)]
+pub struct TNet {
+    points: SharedMlp,
+    global: DenseStack,
+    out: Linear,
+    k: usize,
+}
+
+impl TNet {
+    /// `point_widths` e.g. [64, 128, 1024], `fc_widths` e.g. [512, 256].
+    pub fn new(k: usize, point_widths: &[usize], fc_widths: &[usize], device: &Device) -> TNet {
+        let mut pw = vec![k];
+        pw.extend_from_slice(point_widths);
+        let mut fw = vec![*point_widths.last().unwrap()];
+        fw.extend_from_slice(fc_widths);
+        TNet {
+            points: SharedMlp::new(&pw, device),
+            global: DenseStack::new(&fw, device),
+            out: LinearConfig::new(*fc_widths.last().unwrap(), k * k)
+                .with_initializer(Initializer::Zeros)
+                .init(device),
+            k,
+        }
+    }
+
+    /// [B, k, N] → the transform [B, k, k] to apply as `Tᵀ · x`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let [b, _, _] = x.dims();
+        let device = x.device();
+        let f = self.points.forward(x); // [B, C, N]
+        let c = f.dims()[1];
+        let pooled = f.max_dim(2).reshape([b, c]); // [B, C]
+        let t = self.out.forward(self.global.forward(pooled)); // [B, k·k]
+        let eye = Tensor::<2>::eye(self.k, &device).reshape([1, self.k * self.k]);
+        (t + eye).reshape([b, self.k, self.k])
+    }
+}

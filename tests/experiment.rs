@@ -1,0 +1,145 @@
+//! `experiments/smoke.toml` end to end: results, resume after an interrupted step, refusal of
+//! changed or unsupported configurations, and scoring a saved checkpoint.
+
+mod common;
+
+use ccl::backend::BackendKind;
+use ccl::experiment::runner::{run, RunOptions};
+use std::path::{Path, PathBuf};
+
+fn options(tmp: &Path, out: &str) -> RunOptions {
+    RunOptions {
+        preset: None,
+        backend: BackendKind::Flex,
+        out: Some(tmp.join(out)),
+        data_root: tmp.join("data"),
+        progress: false,
+    }
+}
+
+fn smoke_experiment() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/smoke.toml")
+}
+
+#[test]
+fn smoke_experiment_runs_resumes_and_refuses_changes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let opts = options(tmp.path(), "out");
+    let (out, cells) = run(&smoke_experiment(), &opts).unwrap();
+    assert_eq!(cells.len(), 1);
+    let cell = &cells[0];
+    assert_eq!(cell.environments, ["oxford", "dcc", "riverside", "inhouse"]);
+    assert_eq!(cell.recall_matrix.len(), 4);
+    assert!(cell
+        .recall_matrix
+        .iter()
+        .flatten()
+        .all(|r| (0.0..=100.0).contains(r)));
+    for f in ["table.md", "results.json", "config.toml", "log.txt"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let dir = out.join("cells/a__pointnetvlad-small__s1");
+    for k in 0..4 {
+        assert!(dir.join(format!("step{k}.bpk")).is_file());
+    }
+    let csv = std::fs::read_to_string(dir.join("recall_matrix.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let c = &json["cells"][0];
+    for key in [
+        "variant",
+        "backbone",
+        "seed",
+        "environments",
+        "recall_matrix",
+        "mean_recall_at_1",
+        "forgetting",
+    ] {
+        assert!(!c[key].is_null(), "{key}");
+    }
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(table.contains("| a | pointnetvlad-small |"), "{table}");
+
+    // Killed during the last step: its checkpoint and row are missing. Resuming recomputes it
+    // from the previous checkpoint and gives the same results.
+    std::fs::remove_file(dir.join("row3.json")).unwrap();
+    std::fs::remove_file(dir.join("step3.bpk")).unwrap();
+    let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
+    assert_eq!(resumed[0].recall_matrix, cell.recall_matrix);
+    // Killed after writing the checkpoint of step 3 but before its row: same again.
+    std::fs::remove_file(dir.join("row2.json")).unwrap();
+    std::fs::remove_file(dir.join("row3.json")).unwrap();
+    let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
+    assert_eq!(resumed[0].recall_matrix, cell.recall_matrix);
+
+    // A changed experiment may not write into the same results.
+    let changed = tmp.path().join("changed.toml");
+    std::fs::write(
+        &changed,
+        std::fs::read_to_string(smoke_experiment())
+            .unwrap()
+            .replace("epochs = 2", "epochs = 3"),
+    )
+    .unwrap();
+    let e = run(&changed, &opts).unwrap_err().to_string();
+    assert!(e.contains("config.toml") && e.contains("changed"), "{e}");
+
+    // The saved checkpoint scores the same recall as the run's last row.
+    let json_out = tmp.path().join("ckpt.json");
+    let protocol = tmp.path().join("data/smoke/protocol.toml");
+    let (code, _, stderr) = common::ccl(&[
+        "eval",
+        protocol.to_str().unwrap(),
+        "--checkpoint",
+        dir.join("step3.bpk").to_str().unwrap(),
+        "--backend",
+        "flex",
+        "--json",
+        json_out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
+    for (j, e) in v["environments"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(e["recall_at_1"].as_f64().unwrap(), cell.recall_matrix[3][j]);
+    }
+}
+
+#[test]
+fn unsupported_variants_and_bad_keys_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(smoke_experiment()).unwrap();
+    let cases = [
+        (
+            base.replace("name = \"a\"", "name = \"b\"\nobjective = \"contrastive\""),
+            "not implemented yet",
+        ),
+        (base.replace("epochs = 2", "epochs = 2\nepoch = 3"), "epoch"),
+        (
+            base.replace("pointnetvlad-small", "pointnet-huge"),
+            "unknown backbone",
+        ),
+        (
+            base.replace("kind = \"adam\"", "kind = \"adagrad\""),
+            "adagrad",
+        ),
+    ];
+    for (i, (text, needle)) in cases.iter().enumerate() {
+        let path = tmp.path().join(format!("bad{i}.toml"));
+        std::fs::write(&path, text).unwrap();
+        let e = run(&path, &options(tmp.path(), "x"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("bad{i}.toml")) && e.contains(needle),
+            "{e}"
+        );
+    }
+    let (code, _, stderr) = common::ccl(&["run", tmp.path().join("bad0.toml").to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(
+        stderr.contains("available: objective = \"triplet\""),
+        "{stderr}"
+    );
+}
