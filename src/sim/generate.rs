@@ -293,7 +293,7 @@ fn oxford(ctx: &Context, s: &PnvSizes, dir: &Path) -> Result<(EnvironmentSpec, u
                 .map(|k| k as f32 * stride)
                 .take_while(|&s0| s0 + 20.0 <= route.length())
                 .collect();
-            let rows: Vec<(i64, f64, f64)> = starts
+            let submaps: Vec<(i64, Cloud, [f32; 3])> = starts
                 .par_iter()
                 .filter_map(|&s0| {
                     let centre = drive.estimated(s0 + 10.0, lidar.mount_height);
@@ -312,17 +312,8 @@ fn oxford(ctx: &Context, s: &PnvSizes, dir: &Path) -> Result<(EnvironmentSpec, u
                     let truth = drive.pose(s0 + 10.0, 0.0).position;
                     Some((ts, cloud, truth))
                 })
-                .map(|(ts, cloud, truth)| -> Result<(i64, f64, f64)> {
-                    let path = root
-                        .join(&name)
-                        .join(PnvLayout::Oxford.folder(split))
-                        .join(format!("{ts}.bin"));
-                    pnv::write_submap(&path, &cloud)?;
-                    Ok((ts, truth[1] as f64 + origin[0], truth[0] as f64 + origin[1]))
-                })
-                .collect::<Result<_>>()?;
-            count += rows.len();
-            pnv::write_locations(&root.join(&name).join(PnvLayout::Oxford.csv(split)), &rows)?;
+                .collect();
+            count += write_pnv_split(&root.join(&name), PnvLayout::Oxford, split, submaps, origin)?;
         }
         runs.push(name);
     }
@@ -337,6 +328,27 @@ fn oxford(ctx: &Context, s: &PnvSizes, dir: &Path) -> Result<(EnvironmentSpec, u
         },
         count,
     ))
+}
+
+/// Writes one split of a PNV run: every submap as `<timestamp>.bin` and the location CSV
+/// (sensor position in the world → northing = y, easting = x, offset by `origin`).
+fn write_pnv_split(
+    run_dir: &Path,
+    layout: PnvLayout,
+    split: Split,
+    submaps: Vec<(i64, Cloud, [f32; 3])>,
+    origin: [f64; 2],
+) -> Result<usize> {
+    let folder = run_dir.join(layout.folder(split));
+    let rows: Vec<(i64, f64, f64)> = submaps
+        .par_iter()
+        .map(|(ts, cloud, p)| -> Result<(i64, f64, f64)> {
+            pnv::write_submap(&folder.join(format!("{ts}.bin")), cloud)?;
+            Ok((*ts, p[1] as f64 + origin[0], p[0] as f64 + origin[1]))
+        })
+        .collect::<Result<_>>()?;
+    pnv::write_locations(&run_dir.join(layout.csv(split)), &rows)?;
+    Ok(rows.len())
 }
 
 fn pnv_spec(name: &str, root: &str, threshold: f64) -> EnvironmentSpec {
@@ -413,7 +425,7 @@ fn inhouse(
                     .map(|k| 5.0 + k as f32 * stride)
                     .take_while(|&sv| sv <= route.length() - 5.0)
                     .collect();
-                let rows: Vec<(i64, f64, f64)> = starts
+                let submaps: Vec<(i64, Cloud, [f32; 3])> = starts
                     .par_iter()
                     .filter_map(|&sv| {
                         let mut rng = stream(ctx.seed, &[label(env), tag, (sv * 10.0) as u64]);
@@ -429,17 +441,14 @@ fn inhouse(
                             pose.position,
                         ))
                     })
-                    .map(|(ts, cloud, p)| -> Result<(i64, f64, f64)> {
-                        let path = root
-                            .join(&name)
-                            .join(PnvLayout::Inhouse.folder(split))
-                            .join(format!("{ts}.bin"));
-                        pnv::write_submap(&path, &cloud)?;
-                        Ok((ts, p[1] as f64 + origin[0], p[0] as f64 + origin[1]))
-                    })
-                    .collect::<Result<_>>()?;
-                count += rows.len();
-                pnv::write_locations(&root.join(&name).join(PnvLayout::Inhouse.csv(split)), &rows)?;
+                    .collect();
+                count += write_pnv_split(
+                    &root.join(&name),
+                    PnvLayout::Inhouse,
+                    split,
+                    submaps,
+                    origin,
+                )?;
             }
         }
     }
