@@ -92,7 +92,7 @@ pub fn train_step(
             batches,
             data.points,
             cfg.augment,
-            stream(seed, &[step as u64, epoch as u64, 2]).next_u64_seed(),
+            rand::RngCore::next_u64(&mut stream(seed, &[step as u64, epoch as u64, 2])),
         );
         for (b, batch) in rx.into_iter().enumerate() {
             let x = to_tensor(&batch.clouds, data.points, device); // [2B, N, 3]
@@ -127,17 +127,6 @@ pub fn train_step(
     bar.finish_and_clear();
     log.seconds = start.elapsed().as_secs_f64();
     Ok((model, log))
-}
-
-/// A seed drawn from a stream (for sub-seeding without correlated streams).
-trait NextSeed {
-    fn next_u64_seed(self) -> u64;
-}
-
-impl NextSeed for rand_chacha::ChaCha8Rng {
-    fn next_u64_seed(mut self) -> u64 {
-        rand::RngCore::next_u64(&mut self)
-    }
 }
 
 /// Initialises a backbone from its registry entry on `device`, with a seeded initialisation.
