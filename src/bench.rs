@@ -2,14 +2,17 @@
 //! peak memory. Speed is measured here, never asserted in tests.
 
 use crate::backend::BackendKind;
+use crate::data::tuples::Tuples;
+use crate::error::Error;
 use crate::error::Result;
-use crate::learn::config::{OptimizerConfig, OptimizerKind};
-use crate::learn::trainer::init_backbone;
-use crate::learn::triplet::batch_hard_triplet;
+use crate::learn::config::TrainingConfig;
+use crate::learn::dataset::TrainingSet;
+use crate::learn::learner::{init_backbone, ContinualLearner};
+use crate::learn::strategy::{method, Memory, Strategy};
 use crate::model::backbone;
+use crate::model::encoder::Encoder;
 use crate::sim::rng::stream;
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::{Tensor, TensorData};
 use rand::Rng;
 use serde::Serialize;
@@ -22,6 +25,10 @@ pub struct BenchReport {
     pub batch: usize,
     pub points: usize,
     pub infer_clouds_per_s: f64,
+    /// The method the training step ran (`fine-tuning`, `incloud`, `ccl`).
+    pub variant: String,
+    /// Clouds of the new environment per second through a training step (memory clouds and
+    /// key / teacher passes are the method's cost, not extra throughput).
     pub train_clouds_per_s: f64,
     pub peak_rss_mb: f64,
 }
@@ -46,6 +53,7 @@ pub fn bench(
     backend: BackendKind,
     batch: usize,
     iterations: usize,
+    variant: &str,
 ) -> Result<BenchReport> {
     let entry = backbone(name)?;
     let device = backend.device()?;
@@ -58,7 +66,7 @@ pub fn bench(
     let clouds =
         |dev| Tensor::<3>::from_data(TensorData::new(data.clone(), [batch, points, 3]), dev);
 
-    let mut model = init_backbone(entry, &train_device, 1);
+    let model = init_backbone(entry, &train_device, 1);
     let eval_model = model.valid();
     let infer = |n: usize| {
         let start = Instant::now();
@@ -71,50 +79,86 @@ pub fn bench(
     infer(1);
     let infer_s = infer(iterations);
 
-    // Pairs (i, i + B/2) are positives, everything else negative.
-    let half = batch / 2;
-    let positive: Vec<bool> = (0..batch * batch)
-        .map(|k| {
-            let (i, j) = (k / batch, k % batch);
-            i != j && (i % half.max(1)) == (j % half.max(1))
-        })
-        .collect();
-    let negative: Vec<bool> = (0..batch * batch)
-        .map(|k| !positive[k] && k / batch != k % batch)
-        .collect();
-    let mut optim = OptimizerConfig {
-        kind: OptimizerKind::Adam,
-        learning_rate: 1e-3,
-        continual_learning_rate: None,
-        weight_decay: 1e-3,
-        momentum: 0.0,
-    }
-    .build();
-    let mut train = |n: usize| {
-        let start = Instant::now();
-        for _ in 0..n {
-            let (loss, _) = batch_hard_triplet(
-                model.forward(clouds(&train_device)),
-                &positive,
-                &negative,
-                0.2,
-                false,
-            );
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(1e-3, model.clone(), grads);
-        }
-        let _ = train_device.sync();
-        start.elapsed().as_secs_f64()
-    };
-    train(1);
-    let train_s = train(iterations);
+    // A continual step (step 2, so the teacher and the key pass exist) on a synthetic set:
+    // pairs of clouds 1 m apart, 1 km from every other pair, and a memory of such pairs.
+    let strategy = method(variant).map_err(Error::Invalid)?;
+    let pairs = (batch / 2).max(2);
+    let config: TrainingConfig = toml::from_str(&format!(
+        "pairs_per_batch = {pairs}\nepochs = 1\naugment = false\n[optimizer]\nkind = \"adam\"\nlearning_rate = 1e-3\nweight_decay = 1e-3\n[contrastive]\nnegatives = {n}\ncontinual_negatives = {n}",
+        n = 2 * pairs
+    ))
+    .expect("bench configuration parses");
+    let mut learner = ContinualLearner::new(
+        Encoder::new(model, strategy.projector, &train_device),
+        strategy,
+        config.clone(),
+        points,
+        &train_device,
+    );
+    learner.train_step(
+        &synthetic_set(pairs, points, config.memory.pairs, strategy),
+        1,
+        7,
+        false,
+    )?;
+    let log = learner.train_step(
+        &synthetic_set(pairs * iterations, points, config.memory.pairs, strategy),
+        1,
+        7,
+        false,
+    )?;
+    let current = pairs * 2 * iterations;
     Ok(BenchReport {
         backbone: name.to_string(),
         backend: backend.name().to_string(),
         batch,
         points,
         infer_clouds_per_s: (batch * iterations) as f64 / infer_s,
-        train_clouds_per_s: (batch * iterations) as f64 / train_s,
+        variant: variant.to_string(),
+        train_clouds_per_s: current as f64 / log.seconds,
         peak_rss_mb: peak_rss_mb(),
     })
+}
+
+/// `pairs` current pairs and a full memory, as one training set of random clouds.
+fn synthetic_set(
+    pairs: usize,
+    points: usize,
+    memory_pairs: usize,
+    strategy: Strategy,
+) -> TrainingSet {
+    let memory_pairs = if strategy.memory == Memory::None {
+        0
+    } else {
+        memory_pairs
+    };
+    let mut rng = stream(7, &[pairs as u64, 2]);
+    let mut cloud = || -> Vec<[f32; 3]> {
+        (0..points)
+            .map(|_| {
+                [
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                ]
+            })
+            .collect()
+    };
+    let part = |n: usize| {
+        let positions: Vec<[f64; 2]> = (0..2 * n)
+            .map(|i| [(i / 2) as f64 * 1000.0, (i % 2) as f64])
+            .collect();
+        Tuples::build(&positions, 10.0, 50.0)
+    };
+    let clouds: Vec<_> = (0..2 * (pairs + memory_pairs)).map(|_| cloud()).collect();
+    let current = 2 * pairs;
+    TrainingSet {
+        name: "bench".into(),
+        clouds: std::sync::Arc::new(clouds),
+        tuples: Tuples::concat(&[part(pairs), part(memory_pairs)]),
+        current,
+        memory_pairs: (0..memory_pairs)
+            .map(|k| [current + 2 * k, current + 2 * k + 1])
+            .collect(),
+    }
 }

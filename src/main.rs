@@ -67,6 +67,9 @@ enum Command {
         batch: usize,
         #[arg(long, default_value_t = 5)]
         iterations: usize,
+        /// The method of the timed training step: fine-tuning, incloud or ccl.
+        #[arg(long, default_value = "fine-tuning")]
+        variant: String,
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -229,13 +232,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             backend,
             batch,
             iterations,
+            variant,
             json,
         } => {
-            let r =
-                ccl::bench::bench(&backbone, BackendKind::resolve(backend)?, batch, iterations)?;
+            let r = ccl::bench::bench(
+                &backbone,
+                BackendKind::resolve(backend)?,
+                batch,
+                iterations,
+                &variant,
+            )?;
             println!(
-                "{} on {}: batch {} × {} points: inference {:.1} clouds/s, training {:.1} clouds/s, peak RSS {:.0} MB",
-                r.backbone, r.backend, r.batch, r.points, r.infer_clouds_per_s, r.train_clouds_per_s, r.peak_rss_mb
+                "{} on {}: batch {} × {} points: inference {:.1} clouds/s, {} training {:.1} clouds/s, peak RSS {:.0} MB",
+                r.backbone, r.backend, r.batch, r.points, r.infer_clouds_per_s, r.variant, r.train_clouds_per_s, r.peak_rss_mb
             );
             if let Some(path) = json {
                 ccl::fsutil::write_atomic(

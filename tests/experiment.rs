@@ -26,15 +26,29 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     let tmp = tempfile::tempdir().unwrap();
     let opts = options(tmp.path(), "out");
     let (out, cells) = run(&smoke_experiment(), &opts).unwrap();
-    assert_eq!(cells.len(), 1);
+    let names: Vec<&str> = cells.iter().map(|c| c.variant.as_str()).collect();
+    assert_eq!(names, ["a", "incloud", "e", "joint"]);
+    for c in &cells {
+        assert_eq!(c.environments, ["oxford", "dcc", "riverside", "inhouse"]);
+        assert_eq!(
+            c.recall_matrix.len(),
+            if c.variant == "joint" { 1 } else { 4 }
+        );
+        assert!(c
+            .recall_matrix
+            .iter()
+            .flatten()
+            .all(|r| (0.0..=100.0).contains(r)));
+    }
+    // The memory fills with the first environment and is shared out as more are learnt.
+    let ccl = &cells[2];
+    assert_eq!(
+        ccl.memory,
+        vec![vec![16], vec![8, 8], vec![5, 6, 5], vec![4, 4, 4, 4]]
+    );
+    assert_eq!(cells[3].steps, ["joint"]);
+    assert!(cells[0].memory.iter().all(Vec::is_empty));
     let cell = &cells[0];
-    assert_eq!(cell.environments, ["oxford", "dcc", "riverside", "inhouse"]);
-    assert_eq!(cell.recall_matrix.len(), 4);
-    assert!(cell
-        .recall_matrix
-        .iter()
-        .flatten()
-        .all(|r| (0.0..=100.0).contains(r)));
     for f in ["table.md", "results.json", "config.toml", "log.txt"] {
         assert!(out.join(f).is_file(), "{f}");
     }
@@ -60,6 +74,32 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     }
     let table = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(table.contains("| a | pointnetvlad-small |"), "{table}");
+    assert!(
+        table.contains("| joint | pointnetvlad-small |") && table.contains("| — |"),
+        "{table}"
+    );
+    let ccl_dir = out.join("cells/e__pointnetvlad-small__s1");
+    for k in 0..4 {
+        for f in [format!("step{k}.head.bpk"), format!("step{k}.memory.json")] {
+            assert!(ccl_dir.join(&f).is_file(), "{f}");
+        }
+    }
+
+    // CCL killed mid-protocol (after step 2): resuming reloads its model, head and memory and
+    // reaches the same final recall matrix as the uninterrupted run.
+    for k in 2..4 {
+        for f in [
+            format!("row{k}.json"),
+            format!("step{k}.bpk"),
+            format!("step{k}.head.bpk"),
+            format!("step{k}.memory.json"),
+        ] {
+            std::fs::remove_file(ccl_dir.join(f)).unwrap();
+        }
+    }
+    let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
+    assert_eq!(resumed[2].recall_matrix, ccl.recall_matrix);
+    assert_eq!(resumed[2].memory, ccl.memory);
 
     // Killed during the last step: its checkpoint and row are missing. Resuming recomputes it
     // from the previous checkpoint and gives the same results.
@@ -112,8 +152,23 @@ fn unsupported_variants_and_bad_keys_are_refused() {
     let base = std::fs::read_to_string(smoke_experiment()).unwrap();
     let cases = [
         (
-            base.replace("name = \"a\"", "name = \"b\"\nobjective = \"contrastive\""),
-            "not implemented yet",
+            base.replace(
+                "name = \"a\"",
+                "name = \"b\"\ndistillation = \"distribution\"",
+            ),
+            "needs memory",
+        ),
+        (
+            base.replace("negatives = 1000", "negatives = 10"),
+            "training.contrastive.negatives = 10 is below the batch",
+        ),
+        (
+            base.replace("pairs = 16", "pairs = 16\nsize = 3"),
+            "unknown field `size`",
+        ),
+        (
+            base.replace("joint = true", "joint = true\nmemory = \"review\""),
+            "joint = true",
         ),
         (base.replace("epochs = 2", "epochs = 2\nepoch = 3"), "epoch"),
         (
@@ -139,7 +194,7 @@ fn unsupported_variants_and_bad_keys_are_refused() {
     let (code, _, stderr) = common::ccl(&["run", tmp.path().join("bad0.toml").to_str().unwrap()]);
     assert_eq!(code, 1);
     assert!(
-        stderr.contains("available: objective = \"triplet\""),
+        stderr.contains("variant `b`: distillation = \"distribution\" distils on the memory"),
         "{stderr}"
     );
 }

@@ -9,8 +9,11 @@ use ccl::backend::BackendKind;
 use ccl::data::environment::{ScanRecord, ScanSet};
 use ccl::data::tuples::Tuples;
 use ccl::learn::config::TrainingConfig;
-use ccl::learn::trainer::{init_backbone, train_step, StepData};
+use ccl::learn::dataset::TrainingSet;
+use ccl::learn::learner::{init_backbone, ContinualLearner, TrainLog};
+use ccl::learn::strategy::Strategy;
 use ccl::learn::triplet::batch_hard_triplet;
+use ccl::model::encoder::Encoder;
 use ccl::model::{backbone, checkpoint, head::ProjectionHead, Backbone};
 use common::{matrix, vector_case};
 use rand::{Rng, SeedableRng};
@@ -173,6 +176,26 @@ fn toy_set(places: usize) -> (ScanSet, Tuples) {
     (set, tuples)
 }
 
+/// One fine-tuning step of `model` on `set`.
+fn fine_tune(
+    model: Backbone,
+    device: &Device,
+    set: &TrainingSet,
+    cfg: &TrainingConfig,
+    points: usize,
+    seed: u64,
+) -> TrainLog {
+    let strategy = Strategy::default();
+    let mut learner = ContinualLearner::new(
+        Encoder::new(model, false, device),
+        strategy,
+        cfg.clone(),
+        points,
+        device,
+    );
+    learner.train_step(set, 0, seed, false).unwrap()
+}
+
 fn toy_config() -> TrainingConfig {
     toml::from_str(
         "epochs = 1\npairs_per_batch = 8\n[optimizer]\nkind = \"adam\"\nlearning_rate = 0.001\n",
@@ -183,19 +206,9 @@ fn toy_config() -> TrainingConfig {
 #[test]
 fn same_seed_same_loss_sequence() {
     let (set, tuples) = toy_set(40);
-    let data = StepData {
-        name: "toy",
-        set: &set,
-        tuples: &tuples,
-        points: 1024,
-    };
+    let data = TrainingSet::single("toy", &set, &tuples);
     let device = flex().autodiff();
-    let run = || {
-        train_step(small(&device), &device, &data, &toy_config(), 0, 11, false)
-            .unwrap()
-            .1
-            .losses
-    };
+    let run = || fine_tune(small(&device), &device, &data, &toy_config(), 1024, 11).losses;
     let (a, b) = (run(), run());
     assert!(a.len() >= 4);
     assert_eq!(a, b);
@@ -224,12 +237,7 @@ fn backends_agree_on_descriptors_and_a_training_step() {
     let data = random_clouds(4, 1024, 2);
     // Eight places: exactly one batch of eight pairs, i.e. one training step.
     let (set, tuples) = toy_set(8);
-    let step = StepData {
-        name: "toy",
-        set: &set,
-        tuples: &tuples,
-        points: 256,
-    };
+    let step = TrainingSet::single("toy", &set, &tuples);
     let mut cfg = toy_config();
     cfg.augment = false;
     let mut outputs: Vec<(BackendKind, Vec<f32>, f64)> = vec![];
@@ -239,7 +247,7 @@ fn backends_agree_on_descriptors_and_a_training_step() {
         let desc = values(model.valid().forward(tensor3(&data, 4, 1024, &device)));
         let train = device.clone().autodiff();
         let model = checkpoint::load(&path, "pointnetvlad-small", &train).unwrap();
-        let (_, log) = train_step(model, &train, &step, &cfg, 0, 5, false).unwrap();
+        let log = fine_tune(model, &train, &step, &cfg, 256, 5);
         assert_eq!(log.losses.len(), 1);
         outputs.push((kind, desc, log.losses[0]));
     }

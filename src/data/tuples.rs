@@ -38,6 +38,23 @@ impl Tuples {
         }
     }
 
+    /// Tuples of several sets side by side, indices offset in order: a scan of one part is a
+    /// negative of every scan of another (they are different places by construction).
+    pub fn concat(parts: &[Tuples]) -> Tuples {
+        let mut out = Tuples {
+            positives: vec![],
+            non_negatives: vec![],
+        };
+        for part in parts {
+            let offset = out.len() as u32;
+            let shift = |v: &Vec<u32>| v.iter().map(|&j| j + offset).collect::<Vec<u32>>();
+            out.positives.extend(part.positives.iter().map(shift));
+            out.non_negatives
+                .extend(part.non_negatives.iter().map(shift));
+        }
+        out
+    }
+
     pub fn len(&self) -> usize {
         self.positives.len()
     }

@@ -3,35 +3,10 @@
 
 use crate::error::{Error, IoContext, Result};
 use crate::learn::config::TrainingConfig;
+pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
 use crate::sim::Preset;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Objective {
-    #[default]
-    Triplet,
-    Contrastive,
-}
-
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Memory {
-    #[default]
-    None,
-    Replay,
-    Review,
-}
-
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Distillation {
-    #[default]
-    None,
-    StructureAware,
-    Distribution,
-}
 
 /// One variant of an experiment: how the continual learner is composed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -48,33 +23,20 @@ pub struct Variant {
     pub memory: Memory,
     #[serde(default)]
     pub distillation: Distillation,
+    /// Train once on every environment's data together (the upper bound of the methods table).
+    #[serde(default)]
+    pub joint: bool,
 }
 
 impl Variant {
-    /// Refuses what the learner cannot do yet, naming what it can.
-    pub fn check_supported(&self) -> std::result::Result<(), String> {
-        let mut missing = vec![];
-        if self.objective != Objective::Triplet {
-            missing.push(format!("objective = {:?}", self.objective).to_lowercase());
-        }
-        if self.projector {
-            missing.push("projector = true".to_string());
-        }
-        if self.memory != Memory::None {
-            missing.push(format!("memory = {:?}", self.memory).to_lowercase());
-        }
-        if self.distillation != Distillation::None {
-            missing.push(format!("distillation = {:?}", self.distillation).to_lowercase());
-        }
-        if missing.is_empty() {
-            Ok(())
-        } else {
-            Err(format!(
-                "variant `{}` asks for {}, which is not implemented yet; available: objective = \"triplet\", \
-                 projector = false, memory = \"none\", distillation = \"none\" (fine-tuning)",
-                self.name,
-                missing.join(", ")
-            ))
+    /// The parts of the learner this variant declares.
+    pub fn strategy(&self) -> Strategy {
+        Strategy {
+            objective: self.objective,
+            projector: self.projector,
+            memory: self.memory,
+            distillation: self.distillation,
+            joint: self.joint,
         }
     }
 }
@@ -139,7 +101,9 @@ impl Experiment {
             if !names.insert(&v.name) {
                 return Err(format!("variant `{}` appears twice", v.name));
             }
-            v.check_supported()?;
+            v.strategy()
+                .validate()
+                .map_err(|m| format!("variant `{}`: {m}", v.name))?;
         }
         self.training.validate()
     }

@@ -15,11 +15,15 @@ pub struct CellResult {
     pub backbone: String,
     pub seed: u64,
     pub environments: Vec<String>,
+    /// What each training step learnt: an environment, or "joint" for joint training.
+    pub steps: Vec<String>,
     /// R[i][j]: Recall@1 (%) on test set j after training step i.
     pub recall_matrix: Vec<Vec<f64>>,
     pub recall_at_1_percent: Vec<Vec<Option<f64>>>,
     pub mean_recall_at_1: f64,
     pub forgetting: f64,
+    /// Memory pairs per environment after each step (empty rows without memory).
+    pub memory: Vec<Vec<usize>>,
     pub train_seconds: f64,
 }
 
@@ -40,7 +44,7 @@ fn matrix_csv(c: &CellResult) -> String {
     for (i, row) in c.recall_matrix.iter().enumerate() {
         s += &format!(
             "{},{}\n",
-            c.environments[i],
+            c.steps[i],
             row.iter()
                 .map(|v| format!("{v:.2}"))
                 .collect::<Vec<_>>()
@@ -65,8 +69,14 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
             }
             let (m, ms) = mean_std(&group.iter().map(|c| c.mean_recall_at_1).collect::<Vec<_>>());
             let (f, fs) = mean_std(&group.iter().map(|c| c.forgetting).collect::<Vec<_>>());
+            // One training step (joint training) forgets nothing by construction.
+            let f = if group[0].steps.len() < 2 {
+                "—".to_string()
+            } else {
+                format!("{f:.1} ± {fs:.1}")
+            };
             s += &format!(
-                "| {} | {} | {m:.1} ± {ms:.1} | {f:.1} ± {fs:.1} | {} |\n",
+                "| {} | {} | {m:.1} ± {ms:.1} | {f} | {} |\n",
                 v.name,
                 b,
                 group.len()
@@ -85,7 +95,7 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
         for (i, row) in c.recall_matrix.iter().enumerate() {
             s += &format!(
                 "| {} | {} |\n",
-                c.environments[i],
+                c.steps[i],
                 row.iter()
                     .map(|v| format!("{v:.1}"))
                     .collect::<Vec<_>>()

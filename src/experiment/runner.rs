@@ -12,8 +12,15 @@ use crate::error::{Error, IoContext, Result};
 use crate::eval::learned::evaluate_backbone;
 use crate::eval::metrics::{forgetting, mean_recall};
 use crate::fsutil::write_atomic;
-use crate::learn::trainer::{init_backbone, train_step, StepData};
-use crate::model::{backbone, checkpoint};
+use crate::learn::dataset::TrainingSet;
+use crate::learn::learner::{init_backbone, ContinualLearner};
+use crate::learn::memory::MemoryBank;
+use crate::learn::strategy::Memory;
+use crate::model::encoder::Encoder;
+use crate::model::encoder::PROJECTION_DIM;
+use crate::model::head::ProjectionHead;
+use crate::model::{backbone, checkpoint, DESCRIPTOR_DIM};
+use crate::sim::rng::stream;
 use crate::sim::{generate, GenerateOptions, Preset};
 use burn::module::Module;
 use burn::tensor::Device;
@@ -45,6 +52,9 @@ pub struct StepRecord {
     pub train_seconds: f64,
     pub clouds_per_second: f64,
     pub final_loss: f64,
+    /// Pairs the memory bank holds per environment after this step (empty without memory).
+    #[serde(default)]
+    pub memory: Vec<usize>,
 }
 
 /// Resolves the protocol an experiment runs on, generating a preset's benchmark when missing.
@@ -195,11 +205,21 @@ struct CellContext<'a> {
     progress: bool,
 }
 
-fn step_paths(dir: &Path, k: usize) -> (PathBuf, PathBuf) {
-    (
-        dir.join(format!("step{k}.bpk")),
-        dir.join(format!("row{k}.json")),
-    )
+/// The files of a cell's step `k`: checkpoint, projection head, memory bank, recall row.
+struct StepFiles {
+    checkpoint: PathBuf,
+    head: PathBuf,
+    memory: PathBuf,
+    row: PathBuf,
+}
+
+fn step_files(dir: &Path, k: usize) -> StepFiles {
+    StepFiles {
+        checkpoint: dir.join(format!("step{k}.bpk")),
+        head: dir.join(format!("step{k}.head.bpk")),
+        memory: dir.join(format!("step{k}.memory.json")),
+        row: dir.join(format!("row{k}.json")),
+    }
 }
 
 fn read_record(path: &Path) -> Result<StepRecord> {
@@ -207,50 +227,82 @@ fn read_record(path: &Path) -> Result<StepRecord> {
     serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))
 }
 
+/// The encoder as saved after step `k` (backbone, and head when the variant has one).
+fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
+    let files = step_files(&c.dir, k);
+    let backbone = checkpoint::load(&files.checkpoint, c.backbone, c.train_device)?;
+    let head = match c.variant.projector {
+        true => Some(checkpoint::load_module(
+            ProjectionHead::new(DESCRIPTOR_DIM, PROJECTION_DIM, c.train_device),
+            &files.head,
+        )?),
+        false => None,
+    };
+    Ok(Encoder { backbone, head })
+}
+
 fn run_cell(c: &CellContext) -> Result<CellResult> {
     let entry = backbone(c.backbone)?;
+    let strategy = c.variant.strategy();
     std::fs::create_dir_all(&c.dir).at(&c.dir)?;
-    let t = c.envs.len();
+    let steps: Vec<String> = if strategy.joint {
+        vec!["joint".into()]
+    } else {
+        c.envs.iter().map(|e| e.spec.name.clone()).collect()
+    };
     let mut records = vec![];
-    while records.len() < t {
-        let (ckpt, row) = step_paths(&c.dir, records.len());
-        if !(ckpt.is_file() && row.is_file()) {
+    while records.len() < steps.len() {
+        let files = step_files(&c.dir, records.len());
+        if !(files.checkpoint.is_file() && files.row.is_file()) {
             break;
         }
-        records.push(read_record(&row)?);
+        records.push(read_record(&files.row)?);
     }
     let label = format!("{} / {} / seed {}", c.variant.name, c.backbone, c.seed);
-    let mut model = match records.len() {
-        0 => init_backbone(entry, c.train_device, c.seed),
+    let (student, mut memory) = match records.len() {
+        0 => {
+            let backbone = init_backbone(entry, c.train_device, c.seed);
+            (
+                Encoder::new(backbone, c.variant.projector, c.train_device),
+                MemoryBank::new(c.exp.training.memory.pairs),
+            )
+        }
         k => {
             c.log.line(&format!("{label}: resuming after step {k}"));
-            checkpoint::load(&step_paths(&c.dir, k - 1).0, c.backbone, c.train_device)?
+            let memory = match strategy.memory {
+                Memory::None => MemoryBank::new(c.exp.training.memory.pairs),
+                _ => MemoryBank::load(&step_files(&c.dir, k - 1).memory)?,
+            };
+            (load_encoder(c, k - 1)?, memory)
         }
     };
-    for k in records.len()..t {
-        let env = &c.envs[k];
-        let data = StepData {
-            name: &env.spec.name,
-            set: &env.training,
-            tuples: &c.tuples[k],
-            points: entry.points,
+    let mut learner = ContinualLearner::new(
+        student,
+        strategy,
+        c.exp.training.clone(),
+        entry.points,
+        c.train_device,
+    );
+    for k in records.len()..steps.len() {
+        let set = if strategy.joint {
+            TrainingSet::joint(c.envs, c.tuples)
+        } else {
+            TrainingSet::continual(c.envs, c.tuples, k, &memory)
         };
-        let (trained, train_log) = train_step(
-            model,
-            c.train_device,
-            &data,
-            &c.exp.training,
-            k,
-            c.seed,
-            c.progress,
-        )?;
-        let (ckpt, row) = step_paths(&c.dir, k);
-        checkpoint::save(&trained, c.backbone, &ckpt)?;
+        let train_log = learner.train_step(&set, k, c.seed, c.progress)?;
+        let files = step_files(&c.dir, k);
+        if strategy.memory != Memory::None {
+            memory.refresh(k, &c.tuples[k], &mut stream(c.seed, &[k as u64, 5]));
+            memory.save(&files.memory)?;
+        }
+        if let Some(head) = &learner.student.head {
+            checkpoint::save_module(head, &files.head)?;
+        }
+        checkpoint::save(&learner.student.backbone, c.backbone, &files.checkpoint)?;
         // Continue from the saved checkpoint, so an interrupted and resumed run is identical.
-        drop(trained);
-        model = checkpoint::load(&ckpt, c.backbone, c.train_device)?;
+        learner.student = load_encoder(c, k)?;
         let recalls = evaluate_backbone(
-            &model.valid(),
+            &learner.student.backbone.valid(),
             entry.points,
             c.envs,
             c.exp.eval_batch,
@@ -259,21 +311,22 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         .recalls;
         let record = StepRecord {
             step: k,
-            environment: env.spec.name.clone(),
+            environment: steps[k].clone(),
             recall_at_1: recalls.iter().map(|r| r.recall_at_1).collect(),
             recall_at_1_percent: recalls.iter().map(|r| r.recall_at_1_percent).collect(),
             train_seconds: train_log.seconds,
             clouds_per_second: train_log.clouds_per_second(),
             final_loss: train_log.losses.last().copied().unwrap_or(0.0),
+            memory: memory.composition(),
         };
         write_atomic(
-            &row,
+            &files.row,
             serde_json::to_string_pretty(&record).unwrap().as_bytes(),
         )?;
         c.log.line(&format!(
             "{label}: step {} ({}) trained in {:.1} s at {:.1} clouds/s, final loss {:.4}; R@1 {}",
             k + 1,
-            env.spec.name,
+            steps[k],
             record.train_seconds,
             record.clouds_per_second,
             record.final_loss,
@@ -292,6 +345,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         backbone: c.backbone.to_string(),
         seed: c.seed,
         environments: c.envs.iter().map(|e| e.spec.name.clone()).collect(),
+        steps,
         mean_recall_at_1: mean_recall(&matrix),
         forgetting: forgetting(&matrix),
         recall_at_1_percent: records
@@ -299,6 +353,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             .map(|r| r.recall_at_1_percent.clone())
             .collect(),
         recall_matrix: matrix,
+        memory: records.iter().map(|r| r.memory.clone()).collect(),
         train_seconds: records.iter().map(|r| r.train_seconds).sum(),
     })
 }

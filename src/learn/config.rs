@@ -43,6 +43,194 @@ pub struct TrainingConfig {
     pub swap: bool,
     #[serde(default = "default_true")]
     pub augment: bool,
+    #[serde(default)]
+    pub contrastive: ContrastiveConfig,
+    #[serde(default)]
+    pub memory: MemoryConfig,
+    #[serde(default)]
+    pub distillation: DistillationConfig,
+}
+
+/// How many pool rows each query draws as negatives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Negatives {
+    Count(usize),
+    /// Every pool row that is not one of the query's non-negatives.
+    Every(AllRows),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AllRows {
+    All,
+}
+
+impl Negatives {
+    /// The number drawn from `available` valid rows.
+    pub fn take(self, available: usize) -> usize {
+        match self {
+            Negatives::Count(k) => k.min(available),
+            Negatives::Every(_) => available,
+        }
+    }
+}
+
+fn default_temperature() -> f32 {
+    0.07
+}
+fn default_key_momentum() -> f64 {
+    0.99
+}
+fn default_negatives() -> Negatives {
+    Negatives::Count(10_000)
+}
+fn default_continual_negatives() -> Negatives {
+    Negatives::Count(1_000)
+}
+
+/// `[training.contrastive]`: the asymmetric contrastive objective (REFERENCE §4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContrastiveConfig {
+    /// τ of the InfoNCE loss.
+    #[serde(default = "default_temperature")]
+    pub temperature: f32,
+    /// m of the key encoder's update θ_k ← m·θ_k + (1 − m)·θ_q.
+    #[serde(default = "default_key_momentum")]
+    pub momentum: f64,
+    /// Negatives per query in the first step: a count, or "all".
+    #[serde(default = "default_negatives")]
+    pub negatives: Negatives,
+    /// Negatives per query in every later step.
+    #[serde(default = "default_continual_negatives")]
+    pub continual_negatives: Negatives,
+}
+
+impl Default for ContrastiveConfig {
+    fn default() -> Self {
+        ContrastiveConfig {
+            temperature: default_temperature(),
+            momentum: default_key_momentum(),
+            negatives: default_negatives(),
+            continual_negatives: default_continual_negatives(),
+        }
+    }
+}
+
+impl ContrastiveConfig {
+    pub fn negatives(&self, step: usize) -> Negatives {
+        if step == 0 {
+            self.negatives
+        } else {
+            self.continual_negatives
+        }
+    }
+}
+
+fn default_memory_pairs() -> usize {
+    256
+}
+
+/// `[training.memory]`: the memory bank of past places (REFERENCE §4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MemoryConfig {
+    /// Capacity in pairs (anchor + positive).
+    #[serde(default = "default_memory_pairs")]
+    pub pairs: usize,
+    /// Memory pairs beside every current batch under `memory = "review"`
+    /// (default: `pairs_per_batch`).
+    #[serde(default)]
+    pub pairs_per_batch: Option<usize>,
+}
+
+impl Default for MemoryConfig {
+    fn default() -> Self {
+        MemoryConfig {
+            pairs: default_memory_pairs(),
+            pairs_per_batch: None,
+        }
+    }
+}
+
+/// Where the weight λ of the distillation term comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KdWeighting {
+    /// λ = memory clouds / current clouds (the paper).
+    #[default]
+    Ratio,
+    /// λ = 1 / (1 + exp(γ·(e/E − 0.5))) over the step's epochs (the authors' code).
+    Sigmoid,
+}
+
+/// How distribution KD treats each cloud's similarity to itself.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Diagonal {
+    /// Left out of both softmaxes.
+    #[default]
+    Exclude,
+    /// Kept as a constant logit of 0 (the authors' code multiplies it by zero).
+    Zero,
+}
+
+fn default_kd_temperature() -> f32 {
+    0.1
+}
+fn default_kd_gamma() -> f64 {
+    10.0
+}
+fn default_structure_margin() -> f32 {
+    0.0002
+}
+fn default_structure_weight() -> f64 {
+    110.0
+}
+
+/// `[training.distillation]`: the teacher terms (REFERENCE §4 and §5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistillationConfig {
+    /// τ' of distribution KD.
+    #[serde(default = "default_kd_temperature")]
+    pub temperature: f32,
+    #[serde(default)]
+    pub diagonal: Diagonal,
+    /// λ of distribution KD.
+    #[serde(default)]
+    pub weighting: KdWeighting,
+    /// γ of the sigmoid schedule (both KDs).
+    #[serde(default = "default_kd_gamma")]
+    pub gamma: f64,
+    /// Structure-aware KD (InCloud): hinge margin on the smooth-L1 angle difference.
+    #[serde(default = "default_structure_margin")]
+    pub structure_margin: f32,
+    /// Structure-aware KD: weight, times the sigmoid schedule.
+    #[serde(default = "default_structure_weight")]
+    pub structure_weight: f64,
+}
+
+impl Default for DistillationConfig {
+    fn default() -> Self {
+        DistillationConfig {
+            temperature: default_kd_temperature(),
+            diagonal: Diagonal::default(),
+            weighting: KdWeighting::default(),
+            gamma: default_kd_gamma(),
+            structure_margin: default_structure_margin(),
+            structure_weight: default_structure_weight(),
+        }
+    }
+}
+
+impl DistillationConfig {
+    /// The sigmoid schedule at `epoch` of `epochs`: 1 / (1 + exp(γ·(e/E − 0.5))).
+    pub fn sigmoid(&self, epoch: usize, epochs: usize) -> f64 {
+        let t = epoch as f64 / epochs.max(1) as f64;
+        1.0 / (1.0 + (self.gamma * (t - 0.5)).exp())
+    }
 }
 
 impl TrainingConfig {
@@ -52,6 +240,11 @@ impl TrainingConfig {
         } else {
             self.continual_epochs.unwrap_or(self.epochs)
         }
+    }
+
+    /// Memory pairs beside each current batch under memory review.
+    pub fn memory_pairs_per_batch(&self) -> usize {
+        self.memory.pairs_per_batch.unwrap_or(self.pairs_per_batch)
     }
 
     pub fn learning_rate(&self, step: usize, epoch: usize) -> f64 {
@@ -74,6 +267,41 @@ impl TrainingConfig {
         }
         if !self.optimizer.learning_rate.is_finite() || self.optimizer.learning_rate <= 0.0 {
             return Err("training.optimizer.learning_rate must be positive".into());
+        }
+        let c = &self.contrastive;
+        if !(c.temperature > 0.0) {
+            return Err("training.contrastive.temperature must be positive".into());
+        }
+        if !(0.0..=1.0).contains(&c.momentum) {
+            return Err("training.contrastive.momentum must lie in [0, 1]".into());
+        }
+        for (key, n) in [
+            ("negatives", c.negatives),
+            ("continual_negatives", c.continual_negatives),
+        ] {
+            if let Negatives::Count(k) = n {
+                if k < 2 * self.pairs_per_batch {
+                    return Err(format!(
+                        "training.contrastive.{key} = {k} is below the batch ({} clouds); \
+                         the pool must offer at least a batch of negatives",
+                        2 * self.pairs_per_batch
+                    ));
+                }
+            }
+        }
+        if self.memory.pairs == 0 {
+            return Err("training.memory.pairs must be at least 1".into());
+        }
+        if let Some(k) = self.memory.pairs_per_batch {
+            if k == 0 || k > self.memory.pairs {
+                return Err(format!(
+                    "training.memory.pairs_per_batch = {k} must lie in 1..={} (training.memory.pairs)",
+                    self.memory.pairs
+                ));
+            }
+        }
+        if !(self.distillation.temperature > 0.0) {
+            return Err("training.distillation.temperature must be positive".into());
         }
         Ok(())
     }

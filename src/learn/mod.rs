@@ -1,9 +1,17 @@
-//! Training: pair batches, augmentation, the input pipeline, losses, optimiser settings and
-//! the per-step training loop.
+//! Training: the continual learner and its parts (objectives, feature pool, momentum encoder,
+//! memory bank, distillation), pair batches, augmentation, the input pipeline and optimiser
+//! settings.
 
 pub mod augment;
 pub mod config;
+pub mod contrastive;
+pub mod dataset;
+pub mod distill;
 pub mod input;
+pub mod learner;
+pub mod memory;
+pub mod momentum;
 pub mod pairs;
-pub mod trainer;
+pub mod pool;
+pub mod strategy;
 pub mod triplet;

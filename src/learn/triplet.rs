@@ -23,9 +23,10 @@ pub struct TripletStats {
     pub non_zero: usize,
 }
 
-pub fn mask_tensor(mask: &[bool], n: usize, device: &Device) -> Tensor<2, Bool> {
+/// A row-major boolean mask of `shape` as a tensor.
+pub fn mask_tensor(mask: &[bool], shape: [usize; 2], device: &Device) -> Tensor<2, Bool> {
     Tensor::<2, Int>::from_data(
-        TensorData::new(mask.iter().map(|&m| m as i32).collect::<Vec<_>>(), [n, n]),
+        TensorData::new(mask.iter().map(|&m| m as i32).collect::<Vec<_>>(), shape),
         device,
     )
     .equal_elem(1)
@@ -42,8 +43,8 @@ pub fn batch_hard_triplet(
     let device = embeddings.device();
     let n = embeddings.dims()[0];
     let dist = pairwise_distances(embeddings); // [B, B]
-    let pos = mask_tensor(positive, n, &device);
-    let neg = mask_tensor(negative, n, &device);
+    let pos = mask_tensor(positive, [n, n], &device);
+    let neg = mask_tensor(negative, [n, n], &device);
     // Hardest positive: largest distance among positives (others pushed below zero).
     let (d_ap, idx_p) = dist
         .clone()

@@ -22,23 +22,44 @@ fn meta_path(path: &Path) -> PathBuf {
 
 /// Saves `model` (its evaluation-mode copy) to `path` (`.bpk`) and its sidecar (`.json`).
 pub fn save(model: &Backbone, name: &str, path: &Path) -> Result<()> {
-    let valid = model.valid();
     let meta = CheckpointMeta {
         backbone: name.to_string(),
-        parameters: valid.num_params(),
+        parameters: model.num_params(),
     };
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).at(parent)?;
-    }
-    let tmp = path.with_extension("bpk.tmp");
-    valid
-        .save_file(&tmp)
-        .map_err(|e| Error::format(path, format!("cannot write checkpoint: {e}")))?;
-    std::fs::rename(&tmp, path).at(path)?;
+    save_module(model, path)?;
     write_atomic(
         &meta_path(path),
         serde_json::to_string_pretty(&meta).unwrap().as_bytes(),
     )
+}
+
+/// Saves any module's evaluation-mode copy to `path` atomically (burnpack).
+pub fn save_module<M: Module>(module: &M, path: &Path) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).at(parent)?;
+    }
+    let tmp = path.with_extension("bpk.tmp");
+    module
+        .valid()
+        .save_file(&tmp)
+        .map_err(|e| Error::format(path, format!("cannot write checkpoint: {e}")))?;
+    std::fs::rename(&tmp, path).at(path)
+}
+
+/// Loads `path` into `module` (a freshly built module of the same architecture).
+pub fn load_module<M: Module>(module: M, path: &Path) -> Result<M> {
+    if !path.is_file() {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint"),
+        ));
+    }
+    module.try_load_file(path).map_err(|e| {
+        Error::format(
+            path,
+            format!("does not fit the model (another architecture?): {e}"),
+        )
+    })
 }
 
 /// Reads a checkpoint's sidecar.
@@ -51,16 +72,11 @@ pub fn meta(path: &Path) -> Result<CheckpointMeta> {
 /// Loads a checkpoint into a freshly built backbone `name` on `device`.
 pub fn load(path: &Path, name: &str, device: &Device) -> Result<Backbone> {
     let entry = backbone(name)?;
-    if !path.is_file() {
-        return Err(Error::io(
+    load_module((entry.build)(device), path).map_err(|e| match e {
+        Error::Format { path, message } => Error::Format {
             path,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint"),
-        ));
-    }
-    (entry.build)(device).try_load_file(path).map_err(|e| {
-        Error::format(
-            path,
-            format!("does not fit backbone `{name}` (a checkpoint of another architecture?): {e}"),
-        )
+            message: message.replace("the model", &format!("backbone `{name}`")),
+        },
+        e => e,
     })
 }

@@ -6,6 +6,7 @@
 //! in [`REGISTRY`]. Everything else (training, experiments, bench, summary) finds it by name.
 
 pub mod checkpoint;
+pub mod encoder;
 pub mod head;
 pub mod netvlad;
 pub mod pointnet;

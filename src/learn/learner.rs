@@ -1,0 +1,367 @@
+//! The continual learner: one model carried through the environments of a protocol, trained
+//! at each step by the parts its [`Strategy`] names. With every part switched on this is CCL
+//! (Sec. III of the paper):
+//!
+//! - **asymmetric contrastive learning**: queries [A; P] through the trained encoder, keys
+//!   [P; A] through a momentum copy of it, negatives from a pool of past keys
+//!   ([`super::pool`], [`super::contrastive`], [`super::momentum`]);
+//! - **memory review**: beside each batch of the new environment, a batch of remembered pairs
+//!   from the old ones, all mutual negatives ([`super::memory`], [`super::dataset`]);
+//! - **distribution KD**: on the memory clouds, the similarity distribution of a frozen teacher
+//!   (the model as the previous step left it) is distilled into the student
+//!   ([`super::distill`]).
+//!
+//! Switched to the triplet objective with replay and structure-aware KD it is InCloud; with
+//! nothing but the triplet objective it is fine-tuning.
+
+use super::config::{KdWeighting, TrainingConfig};
+use super::contrastive::{info_nce, l2_normalize};
+use super::dataset::TrainingSet;
+use super::distill::{distribution_kd, structure_aware_kd};
+use super::input::{prepare_in_background, to_tensor, PreparedBatch};
+use super::momentum::momentum_update;
+use super::pairs::{batch_masks, epoch_batches, with_memory};
+use super::pool::FeaturePool;
+use super::strategy::{Distillation, Memory, Objective, Strategy};
+use super::triplet::{batch_hard_triplet, mask_tensor};
+use crate::error::{Error, Result};
+use crate::model::encoder::Encoder;
+use crate::model::{Backbone, BackboneEntry};
+use crate::sim::rng::stream;
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::RngCore;
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+
+/// What a step of training did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrainLog {
+    /// Total loss of every batch, in order.
+    pub losses: Vec<f64>,
+    /// Distillation term (before λ) of every batch that had one.
+    pub distillation: Vec<f64>,
+    /// Clouds through the trained encoder (current and memory alike).
+    pub clouds: usize,
+    pub seconds: f64,
+}
+
+impl TrainLog {
+    pub fn clouds_per_second(&self) -> f64 {
+        self.clouds as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// Initialises a backbone from its registry entry on `device`, with a seeded initialisation.
+pub fn init_backbone(entry: &BackboneEntry, device: &Device, seed: u64) -> Backbone {
+    device.seed(seed);
+    (entry.build)(device)
+}
+
+pub struct ContinualLearner {
+    pub strategy: Strategy,
+    pub config: TrainingConfig,
+    /// Points per cloud the backbone is fed.
+    pub points: usize,
+    /// The autodiff device the student trains on.
+    pub device: Device,
+    /// The trained model.
+    pub student: Encoder,
+}
+
+/// What lives for one step only: the frozen teacher, the key encoder and the feature pool.
+pub struct StepState {
+    /// The model as the previous step left it, in evaluation mode on a plain device.
+    pub teacher: Option<Encoder>,
+    /// The momentum encoder, in evaluation mode on a plain device.
+    pub key: Option<Encoder>,
+    pub pool: Option<FeaturePool>,
+    /// λ's ratio: memory clouds per current cloud.
+    memory_ratio: f64,
+    draws: ChaCha8Rng,
+}
+
+/// The loss of one batch and its parts.
+struct BatchLoss {
+    total: Tensor<1>,
+    distillation: Option<f64>,
+}
+
+impl ContinualLearner {
+    pub fn new(
+        student: Encoder,
+        strategy: Strategy,
+        config: TrainingConfig,
+        points: usize,
+        device: &Device,
+    ) -> ContinualLearner {
+        ContinualLearner {
+            strategy,
+            config,
+            points,
+            device: device.clone(),
+            student,
+        }
+    }
+
+    /// The plain device the teacher and key encoder run on.
+    fn plain(&self) -> Device {
+        self.device.clone().without_autodiff()
+    }
+
+    /// The epochs of step `step` as batches of sample indices.
+    fn plan(&self, set: &TrainingSet, step: usize, seed: u64) -> Vec<Vec<Vec<usize>>> {
+        let cfg = &self.config;
+        (0..cfg.epochs(step))
+            .map(|e| {
+                let rng = &mut stream(seed, &[step as u64, e as u64, 1]);
+                match self.strategy.memory {
+                    Memory::Review => with_memory(
+                        epoch_batches(&set.tuples, set.current, cfg.pairs_per_batch, rng),
+                        &set.memory_pairs,
+                        cfg.memory_pairs_per_batch(),
+                        rng,
+                    ),
+                    Memory::Replay | Memory::None => {
+                        epoch_batches(&set.tuples, set.len(), cfg.pairs_per_batch, rng)
+                    }
+                }
+            })
+            .collect()
+    }
+
+    /// Teacher, key encoder and pool at the start of step `step`.
+    pub fn begin(&self, set: &TrainingSet, step: usize, seed: u64) -> StepState {
+        let s = &self.strategy;
+        let plain = self.plain();
+        let teacher =
+            (step > 0 && s.distillation != Distillation::None).then(|| self.student.valid());
+        let (key, pool) = if s.objective == Objective::Contrastive {
+            let key = self.student.valid();
+            let pool = if step == 0 {
+                FeaturePool::random(
+                    set.len(),
+                    key.projection_dim(),
+                    &mut stream(seed, &[step as u64, 4]),
+                )
+            } else {
+                FeaturePool::from_keys(&key, set, self.points, 64, &plain)
+            };
+            (Some(key), Some(pool))
+        } else {
+            (None, None)
+        };
+        StepState {
+            teacher,
+            key,
+            pool,
+            memory_ratio: set.memory_len() as f64 / set.current.max(1) as f64,
+            draws: stream(seed, &[step as u64, 3]),
+        }
+    }
+
+    /// Trains the student for continual step `step` on `set`.
+    pub fn train_step(
+        &mut self,
+        set: &TrainingSet,
+        step: usize,
+        seed: u64,
+        progress: bool,
+    ) -> Result<TrainLog> {
+        let mut state = self.begin(set, step, seed);
+        self.train_with(&mut state, set, step, seed, progress)
+    }
+
+    /// [`ContinualLearner::train_step`] with the step's state made by [`ContinualLearner::begin`].
+    pub fn train_with(
+        &mut self,
+        state: &mut StepState,
+        set: &TrainingSet,
+        step: usize,
+        seed: u64,
+        progress: bool,
+    ) -> Result<TrainLog> {
+        let plan = self.plan(set, step, seed);
+        let total: usize = plan.iter().map(Vec::len).sum();
+        if total == 0 {
+            return Err(Error::Invalid(format!(
+                "environment `{}`: no training pairs (no scan has a positive within the threshold, or fewer than {} pairs)",
+                set.name, self.config.pairs_per_batch
+            )));
+        }
+        let epochs = plan.len();
+        let mut optim = self.config.optimizer.build();
+        let mut student = self.student.clone();
+        let mut log = TrainLog::default();
+        let bar = progress_bar(total, &set.name, progress);
+        let start = Instant::now();
+        for (epoch, batches) in plan.into_iter().enumerate() {
+            let lr = self.config.learning_rate(step, epoch);
+            let kd_weight = self.kd_weight(state, epoch, epochs);
+            let rx = prepare_in_background(
+                set.clouds.clone(),
+                batches,
+                self.points,
+                self.config.augment,
+                stream(seed, &[step as u64, epoch as u64, 2]).next_u64(),
+            );
+            for (b, batch) in rx.into_iter().enumerate() {
+                let loss = self.batch_loss(&student, state, set, step, &batch, kd_weight);
+                let value = loss.total.clone().into_scalar::<f32>() as f64;
+                if !value.is_finite() {
+                    bar.abandon();
+                    return Err(Error::Invalid(format!(
+                        "environment `{}`: the loss became {value} at epoch {}, batch {} (learning rate {lr}); \
+                         training stopped, the last finished step's checkpoint is kept",
+                        set.name,
+                        epoch + 1,
+                        b + 1
+                    )));
+                }
+                let grads = GradientsParams::from_grads(loss.total.backward(), &student);
+                student = optim.step(lr, student, grads);
+                log.losses.push(value);
+                log.distillation.extend(loss.distillation);
+                log.clouds += batch.clouds.len();
+                bar.inc(1);
+                bar.set_message(format!(
+                    "epoch {}/{epochs} loss {value:.4} {:.1} clouds/s",
+                    epoch + 1,
+                    log.clouds as f64 / start.elapsed().as_secs_f64().max(1e-9)
+                ));
+            }
+        }
+        bar.finish_and_clear();
+        log.seconds = start.elapsed().as_secs_f64();
+        self.student = student;
+        Ok(log)
+    }
+
+    /// λ at `epoch` of `epochs`.
+    fn kd_weight(&self, state: &StepState, epoch: usize, epochs: usize) -> f64 {
+        let kd = &self.config.distillation;
+        match self.strategy.distillation {
+            Distillation::None => 0.0,
+            Distillation::StructureAware => kd.structure_weight * kd.sigmoid(epoch, epochs),
+            Distillation::Distribution => match kd.weighting {
+                KdWeighting::Ratio => state.memory_ratio,
+                KdWeighting::Sigmoid => kd.sigmoid(epoch, epochs),
+            },
+        }
+    }
+
+    /// The objective plus λ times the distillation term, for one batch `[A; P]`.
+    fn batch_loss(
+        &self,
+        student: &Encoder,
+        state: &mut StepState,
+        set: &TrainingSet,
+        step: usize,
+        batch: &PreparedBatch,
+        kd_weight: f64,
+    ) -> BatchLoss {
+        let cfg = &self.config;
+        let n = batch.indices.len();
+        let x = to_tensor(&batch.clouds, self.points, &self.device); // [2B, N, 3]
+        let x_plain = x.clone().without_autodiff();
+        let (f, z) = student.forward(x); // [2B, 256], [2B, D]
+        let mut total = match self.strategy.objective {
+            Objective::Triplet => {
+                let (positive, negative) = batch_masks(&set.tuples, &batch.indices);
+                batch_hard_triplet(f.clone(), &positive, &negative, cfg.margin, cfg.swap).0
+            }
+            Objective::Contrastive => {
+                let key = state
+                    .key
+                    .take()
+                    .expect("contrastive steps hold a key encoder");
+                let key = momentum_update(key, student, cfg.contrastive.momentum);
+                let (_, k) = key.forward(x_plain.clone());
+                let k = l2_normalize(k); // [2B, D]
+                state.key = Some(key);
+                let half = n / 2;
+                let d = k.dims()[1];
+                let k_pos = Tensor::cat(
+                    vec![
+                        k.clone().slice([half..n, 0..d]),
+                        k.clone().slice([0..half, 0..d]),
+                    ],
+                    0,
+                ); // [P; A]
+                let pool = state.pool.as_mut().expect("contrastive steps hold a pool");
+                let drawn = pool.draw(
+                    &set.tuples,
+                    &batch.indices,
+                    cfg.contrastive.negatives(step),
+                    &mut state.draws,
+                );
+                let loss = info_nce(
+                    l2_normalize(z.clone()),
+                    k_pos,
+                    pool.tensor(&self.device),
+                    mask_tensor(&drawn, [n, pool.len()], &self.device),
+                    cfg.contrastive.temperature,
+                );
+                let keys = k
+                    .into_data()
+                    .convert::<f32>()
+                    .try_into_vec::<f32>()
+                    .expect("float keys");
+                pool.overwrite(&batch.indices, &keys);
+                loss
+            }
+        };
+        let mut distillation = None;
+        if let Some(teacher) = &state.teacher {
+            let kd = &cfg.distillation;
+            let term = match self.strategy.distillation {
+                Distillation::None => None,
+                Distillation::StructureAware => {
+                    let old = teacher.backbone.forward(x_plain); // [2B, 256]
+                    Some(structure_aware_kd(f, old, kd.structure_margin))
+                }
+                Distillation::Distribution => {
+                    let rows: Vec<i64> = (0..n)
+                        .filter(|&r| batch.indices[r] >= set.current)
+                        .map(|r| r as i64)
+                        .collect();
+                    (rows.len() >= 2).then(|| {
+                        let rows_t = |d: &Device| {
+                            Tensor::<1, Int>::from_data(
+                                TensorData::new(rows.clone(), [rows.len()]),
+                                d,
+                            )
+                        };
+                        let (_, z_old) = teacher.forward(x_plain.select(0, rows_t(&self.plain())));
+                        let z_new = z.select(0, rows_t(&self.device));
+                        distribution_kd(z_new, z_old, kd.temperature, kd.diagonal)
+                    })
+                }
+            };
+            if let Some(term) = term {
+                distillation = Some(term.clone().into_scalar::<f32>() as f64);
+                total = total + term * kd_weight;
+            }
+        }
+        BatchLoss {
+            total,
+            distillation,
+        }
+    }
+}
+
+fn progress_bar(total: usize, prefix: &str, show: bool) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>12} [{bar:25}] {pos}/{len} batches {msg} ETA {eta}")
+            .unwrap()
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(prefix.to_string());
+    bar
+}

@@ -1,0 +1,131 @@
+//! What a continual learner is composed of, as an experiment variant declares it: an
+//! objective, an optional projector, a memory and a distillation term. Each part is chosen
+//! independently; [`Strategy::validate`] refuses the combinations that cannot mean anything.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// Batch-hard triplet loss on descriptors (fine-tuning, InCloud).
+    #[default]
+    Triplet,
+    /// Asymmetric contrastive loss against a momentum encoder's feature pool (CCL).
+    Contrastive,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Memory {
+    #[default]
+    None,
+    /// InCloud: the memory's clouds are mixed into the step's training set.
+    Replay,
+    /// CCL: every current batch is accompanied by a batch of memory pairs.
+    Review,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Distillation {
+    #[default]
+    None,
+    /// InCloud: angles of every triple of the batch's descriptors, old model vs new.
+    StructureAware,
+    /// CCL: the similarity distribution of the memory clouds, old model vs new.
+    Distribution,
+}
+
+/// The parts of a continual learner.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Strategy {
+    pub objective: Objective,
+    /// Train a projection head and compute the contrastive / KD losses on its output.
+    pub projector: bool,
+    pub memory: Memory,
+    pub distillation: Distillation,
+    /// Train once on every environment together (the upper bound), instead of step by step.
+    pub joint: bool,
+}
+
+impl Strategy {
+    /// Refuses contradictory settings, naming the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.distillation == Distillation::Distribution && self.memory == Memory::None {
+            return Err(
+                "distillation = \"distribution\" distils on the memory's clouds; it needs memory = \"review\" or \"replay\""
+                    .into(),
+            );
+        }
+        if self.joint && (self.memory != Memory::None || self.distillation != Distillation::None) {
+            return Err(
+                "joint = true trains on every environment at once, with no memory and no teacher; \
+                 set memory = \"none\" and distillation = \"none\""
+                    .into(),
+            );
+        }
+        if self.projector
+            && self.objective == Objective::Triplet
+            && self.distillation != Distillation::Distribution
+        {
+            return Err(
+                "projector = true with objective = \"triplet\": nothing would train the head \
+                 (the triplet loss uses the descriptor); use objective = \"contrastive\" or distillation = \"distribution\""
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The three methods of the paper's comparison, by name (for `ccl bench --variant`).
+pub const METHODS: &[(&str, Strategy)] = &[
+    (
+        "fine-tuning",
+        Strategy {
+            objective: Objective::Triplet,
+            projector: false,
+            memory: Memory::None,
+            distillation: Distillation::None,
+            joint: false,
+        },
+    ),
+    (
+        "incloud",
+        Strategy {
+            objective: Objective::Triplet,
+            projector: false,
+            memory: Memory::Replay,
+            distillation: Distillation::StructureAware,
+            joint: false,
+        },
+    ),
+    (
+        "ccl",
+        Strategy {
+            objective: Objective::Contrastive,
+            projector: true,
+            memory: Memory::Review,
+            distillation: Distillation::Distribution,
+            joint: false,
+        },
+    ),
+];
+
+/// A method of [`METHODS`] by name; the error lists them.
+pub fn method(name: &str) -> Result<Strategy, String> {
+    METHODS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, s)| *s)
+        .ok_or_else(|| {
+            format!(
+                "unknown variant `{name}` (known: {})",
+                METHODS
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })
+}

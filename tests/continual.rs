@@ -1,0 +1,394 @@
+//! The parts of the continual learner: the losses against the reference vectors, the momentum
+//! update, the frozen teacher, negative sampling from the feature pool.
+
+mod common;
+
+use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::tensor::{Device, Tensor, TensorData};
+use ccl::backend::BackendKind;
+use ccl::data::environment::{ScanRecord, ScanSet};
+use ccl::data::tuples::Tuples;
+use ccl::learn::config::{Diagonal, Negatives, TrainingConfig};
+use ccl::learn::contrastive::{info_nce, l2_normalize};
+use ccl::learn::dataset::TrainingSet;
+use ccl::learn::distill::{distribution_kd, structure_aware_kd};
+use ccl::learn::learner::{init_backbone, ContinualLearner};
+use ccl::learn::momentum::momentum_update;
+use ccl::learn::pool::draw_negatives;
+use ccl::learn::strategy::method;
+use ccl::learn::triplet::mask_tensor;
+use ccl::model::backbone;
+use ccl::model::encoder::Encoder;
+use common::{matrix, vector_case};
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use std::collections::HashMap;
+
+fn flex() -> Device {
+    BackendKind::Flex.device().unwrap()
+}
+
+fn tensor2(rows: &[Vec<f64>], device: &Device) -> Tensor<2> {
+    let d = rows[0].len();
+    let flat: Vec<f32> = rows.iter().flatten().map(|&v| v as f32).collect();
+    Tensor::from_data(TensorData::new(flat, [rows.len(), d]), device)
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_scalar::<f32>() as f64
+}
+
+fn close(got: f64, want: f64) {
+    assert!(
+        (got - want).abs() <= 1e-4 * want.abs().max(1e-3),
+        "got {got}, want {want}"
+    );
+}
+
+#[test]
+fn contrastive_loss_with_sampled_negatives_matches_reference() {
+    let case = vector_case("contrastive_sampled");
+    let i = &case["inputs"];
+    let device = flex();
+    let negatives: Vec<Vec<Vec<f64>>> = i["negatives"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(matrix)
+        .collect();
+    let (b, k) = (negatives.len(), negatives[0].len());
+    // Every query's own negatives, stacked as one pool; each query draws its own block.
+    let pool: Vec<Vec<f64>> = negatives.iter().flatten().cloned().collect();
+    let drawn: Vec<bool> = (0..b * b * k)
+        .map(|x| (x % (b * k)) / k == x / (b * k))
+        .collect();
+    let loss = info_nce(
+        tensor2(&matrix(&i["q"]), &device),
+        tensor2(&matrix(&i["k_pos"]), &device),
+        tensor2(&pool, &device),
+        mask_tensor(&drawn, [b, b * k], &device),
+        i["tau"].as_f64().unwrap() as f32,
+    );
+    close(scalar(loss), case["expected"]["loss"].as_f64().unwrap());
+}
+
+#[test]
+fn contrastive_loss_over_a_masked_pool_matches_reference() {
+    let case = vector_case("contrastive_pool_masked");
+    let i = &case["inputs"];
+    let device = flex();
+    let non_negative: Vec<bool> = i["non_negative"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|r| r.as_array().unwrap().iter().map(|v| v.as_bool().unwrap()))
+        .collect();
+    let pool = matrix(&i["pool"]);
+    let b = non_negative.len() / pool.len();
+    let drawn: Vec<bool> = non_negative.iter().map(|n| !n).collect();
+    let loss = info_nce(
+        tensor2(&matrix(&i["q"]), &device),
+        tensor2(&matrix(&i["k_pos"]), &device),
+        tensor2(&pool, &device),
+        mask_tensor(&drawn, [b, pool.len()], &device),
+        i["tau"].as_f64().unwrap() as f32,
+    );
+    close(scalar(loss), case["expected"]["loss"].as_f64().unwrap());
+}
+
+#[test]
+fn distribution_kd_matches_reference_in_both_conventions() {
+    let case = vector_case("distribution_kd");
+    let i = &case["inputs"];
+    let device = flex();
+    let tau = i["tau"].as_f64().unwrap() as f32;
+    for (diagonal, key) in [
+        (Diagonal::Exclude, "loss_exclude_diagonal"),
+        (Diagonal::Zero, "loss_zero_diagonal"),
+    ] {
+        let loss = distribution_kd(
+            tensor2(&matrix(&i["z_student"]), &device),
+            tensor2(&matrix(&i["z_teacher"]), &device),
+            tau,
+            diagonal,
+        );
+        close(scalar(loss), case["expected"][key].as_f64().unwrap());
+    }
+}
+
+#[test]
+fn structure_aware_kd_matches_reference() {
+    let case = vector_case("structure_aware_kd");
+    let i = &case["inputs"];
+    let device = flex();
+    let loss = structure_aware_kd(
+        tensor2(&matrix(&i["e_new"]), &device),
+        tensor2(&matrix(&i["e_old"]), &device),
+        i["margin"].as_f64().unwrap() as f32,
+    );
+    close(scalar(loss), case["expected"]["loss"].as_f64().unwrap());
+}
+
+#[test]
+fn kd_losses_vanish_when_student_equals_teacher_and_have_gradients() {
+    let device = flex().autodiff();
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let rows: Vec<Vec<f64>> = (0..6)
+        .map(|_| (0..8).map(|_| r.gen_range(-1.0..1.0)).collect())
+        .collect();
+    let z = tensor2(&rows, &device).require_grad();
+    let same = tensor2(&rows, &device.clone().without_autodiff());
+    assert!(
+        scalar(distribution_kd(
+            z.clone(),
+            same.clone(),
+            0.1,
+            Diagonal::Exclude
+        ))
+        .abs()
+            < 1e-5
+    );
+    assert!(scalar(structure_aware_kd(z.clone(), same, 0.0002)).abs() < 1e-7);
+    // Against a different teacher the gradient is finite everywhere (zero-length differences
+    // of the diagonal included).
+    let other: Vec<Vec<f64>> = rows
+        .iter()
+        .map(|r| r.iter().map(|v| v * 0.5 + 0.1).collect())
+        .collect();
+    let teacher = tensor2(&other, &device.clone().without_autodiff());
+    let loss = structure_aware_kd(z.clone(), teacher.clone(), 0.0002)
+        + distribution_kd(z.clone(), teacher, 0.1, Diagonal::Exclude);
+    let grads = loss.backward();
+    let g: Vec<f32> = z
+        .grad(&grads)
+        .unwrap()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec()
+        .unwrap();
+    assert!(g.iter().all(|v| v.is_finite()) && g.iter().any(|v| *v != 0.0));
+}
+
+#[test]
+fn l2_normalize_gives_unit_rows() {
+    let t = tensor2(&[vec![3.0, 4.0], vec![0.0, 0.0]], &flex());
+    let v: Vec<f32> = l2_normalize(t).into_data().try_into_vec().unwrap();
+    assert_eq!(v, vec![0.6, 0.8, 0.0, 0.0]);
+}
+
+/// Every float tensor of a module, by id.
+#[derive(Default)]
+struct Values(HashMap<ParamId, Vec<f32>>);
+
+impl ModuleVisitor for Values {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let v = param
+            .val()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .unwrap();
+        self.0.insert(param.id, v);
+    }
+}
+
+fn values<M: Module>(m: &M) -> HashMap<ParamId, Vec<f32>> {
+    let mut v = Values::default();
+    m.visit(&mut v);
+    v.0
+}
+
+fn encoder(device: &Device, seed: u64) -> Encoder {
+    let b = init_backbone(backbone("pointnetvlad-small").unwrap(), device, seed);
+    Encoder::new(b, true, device)
+}
+
+/// Eight places, each scanned twice 2 m apart, 500 m from the next: eight training pairs.
+fn toy_set(places: usize) -> TrainingSet {
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(places as u64);
+    let mut set = ScanSet {
+        runs: vec!["r".into()],
+        ..Default::default()
+    };
+    for i in 0..2 * places {
+        set.scans.push(ScanRecord {
+            run: 0,
+            timestamp: i as i64,
+            seconds: i as f64,
+            position: [(i / 2) as f64 * 500.0, (i % 2) as f64 * 2.0],
+        });
+        set.clouds.push(
+            (0..512)
+                .map(|_| {
+                    [
+                        r.gen_range(-1.0..1.0),
+                        r.gen_range(-1.0..1.0),
+                        r.gen_range(-1.0..1.0),
+                    ]
+                })
+                .collect(),
+        );
+    }
+    let tuples = Tuples::build(&set.positions(), 10.0, 50.0);
+    TrainingSet::single("toy", &set, &tuples)
+}
+
+fn config(extra: &str) -> TrainingConfig {
+    toml::from_str(&format!(
+        "epochs = 1\npairs_per_batch = 4\naugment = false\n[optimizer]\nkind = \"adam\"\nlearning_rate = 0.01\n{extra}"
+    ))
+    .unwrap()
+}
+
+#[test]
+fn momentum_update_is_exact_and_leaves_the_query_alone() {
+    let device = flex();
+    // Query and key share their ids but not their values: the key is the query's copy, moved
+    // by a training step.
+    let initial = encoder(&device.clone().autodiff(), 1);
+    let query = initial.valid();
+    let mut learner = ContinualLearner::new(
+        initial,
+        method("ccl").unwrap(),
+        config("[contrastive]\nnegatives = 8\ncontinual_negatives = 8"),
+        256,
+        &device.clone().autodiff(),
+    );
+    learner.train_step(&toy_set(8), 0, 1, false).unwrap();
+    let key = learner.student.valid();
+    let (q0, k0) = (values(&query), values(&key));
+    assert_eq!(q0.len(), k0.len());
+    assert!(
+        q0.iter().any(|(id, v)| &k0[id] != v),
+        "the key must differ to test anything"
+    );
+    let m = 0.9;
+    let key = momentum_update(key, &query, m);
+    let k1 = values(&key);
+    assert_eq!(values(&query), q0, "the query encoder was modified");
+    for (id, q) in &q0 {
+        for ((a, b), got) in k0[id].iter().zip(q).zip(&k1[id]) {
+            let want = a * m as f32 + b * (1.0 - m) as f32;
+            assert!(
+                (got - want).abs() <= 1e-6 * want.abs().max(1.0),
+                "{got} vs {want}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_teacher_is_frozen_and_receives_no_gradient() {
+    let train = flex().autodiff();
+    let mut learner = ContinualLearner::new(
+        encoder(&train, 2),
+        method("ccl").unwrap(),
+        config("[contrastive]\nnegatives = 8\ncontinual_negatives = 8"),
+        256,
+        &train,
+    );
+    // A continual step with a memory: the second half of the set plays the memory.
+    let mut set = toy_set(12);
+    set.current = 16;
+    set.memory_pairs = (8..12).map(|p| [2 * p, 2 * p + 1]).collect();
+    let mut state = learner.begin(&set, 1, 3);
+    let teacher = state
+        .teacher
+        .as_ref()
+        .expect("step 2 with distillation has a teacher");
+    let before = values(teacher);
+    let student_before = values(&learner.student.valid());
+    let log = learner.train_with(&mut state, &set, 1, 3, false).unwrap();
+    assert_eq!(
+        log.distillation.len(),
+        log.losses.len(),
+        "every batch distilled"
+    );
+    let teacher = state.teacher.as_ref().unwrap();
+    assert_eq!(
+        values(teacher),
+        before,
+        "the teacher changed during the step"
+    );
+    assert_ne!(
+        values(&learner.student.valid()),
+        student_before,
+        "the student did not train"
+    );
+    struct NoGrad(usize);
+    impl ModuleVisitor for NoGrad {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let t = param.val();
+            assert!(!t.is_require_grad() && !t.device().is_autodiff());
+            self.0 += 1;
+        }
+    }
+    let mut check = NoGrad(0);
+    teacher.visit(&mut check);
+    assert!(check.0 > 0);
+}
+
+#[test]
+fn every_method_trains_a_continual_step() {
+    for name in ["fine-tuning", "incloud", "ccl"] {
+        let train = flex().autodiff();
+        let strategy = method(name).unwrap();
+        let mut learner = ContinualLearner::new(
+            Encoder::new(
+                init_backbone(backbone("pointnetvlad-small").unwrap(), &train, 4),
+                strategy.projector,
+                &train,
+            ),
+            strategy,
+            config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),
+            256,
+            &train,
+        );
+        let mut set = toy_set(12);
+        set.current = 16;
+        set.memory_pairs = (8..12).map(|p| [2 * p, 2 * p + 1]).collect();
+        let log = learner.train_step(&set, 1, 5, false).unwrap();
+        assert!(
+            !log.losses.is_empty() && log.losses.iter().all(|l| l.is_finite()),
+            "{name}"
+        );
+        assert_eq!(
+            log.distillation.is_empty(),
+            name == "fine-tuning",
+            "{name}: distillation terms {:?}",
+            log.distillation
+        );
+    }
+}
+
+fn random_tuples(positions: &[[f64; 2]]) -> Tuples {
+    Tuples::build(positions, 10.0, 50.0)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    #[test]
+    fn no_non_negative_is_ever_drawn(
+        points in proptest::collection::vec((0.0f64..300.0, 0.0f64..300.0), 2..120),
+        k in 1usize..200,
+        seed in any::<u64>(),
+    ) {
+        let positions: Vec<[f64; 2]> = points.iter().map(|&(x, y)| [x, y]).collect();
+        let tuples = random_tuples(&positions);
+        let n = positions.len();
+        let queries: Vec<usize> = (0..n).step_by(3).collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for negatives in [Negatives::Count(k), serde_json::from_str::<Negatives>("\"all\"").unwrap()] {
+            let drawn = draw_negatives(&tuples, n, &queries, negatives, &mut rng);
+            for (b, &q) in queries.iter().enumerate() {
+                let row = &drawn[b * n..(b + 1) * n];
+                let available = (0..n).filter(|&r| tuples.is_negative(q, r)).count();
+                prop_assert_eq!(row.iter().filter(|&&d| d).count(), negatives.take(available));
+                for (r, &d) in row.iter().enumerate() {
+                    prop_assert!(!d || tuples.is_negative(q, r), "query {} drew its non-negative {}", q, r);
+                }
+            }
+        }
+    }
+}
