@@ -27,9 +27,11 @@ pub struct BenchReport {
     pub infer_clouds_per_s: f64,
     /// The method the training step ran (`fine-tuning`, `incloud`, `ccl`).
     pub variant: String,
-    /// Clouds of the new environment per second through a training step (memory clouds and
-    /// key / teacher passes are the method's cost, not extra throughput).
+    /// Clouds per second through the trained encoder in a training step (memory clouds
+    /// included; key and teacher passes are part of the cost).
     pub train_clouds_per_s: f64,
+    /// Clouds of the new environment per second: the rate at which a step gets through its data.
+    pub new_clouds_per_s: f64,
     pub peak_rss_mb: f64,
 }
 
@@ -107,7 +109,6 @@ pub fn bench(
         7,
         false,
     )?;
-    let current = pairs * 2 * iterations;
     Ok(BenchReport {
         backbone: name.to_string(),
         backend: backend.name().to_string(),
@@ -115,7 +116,8 @@ pub fn bench(
         points,
         infer_clouds_per_s: (batch * iterations) as f64 / infer_s,
         variant: variant.to_string(),
-        train_clouds_per_s: current as f64 / log.seconds,
+        train_clouds_per_s: log.clouds_per_second(),
+        new_clouds_per_s: log.current_clouds as f64 / log.seconds,
         peak_rss_mb: peak_rss_mb(),
     })
 }

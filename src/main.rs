@@ -50,6 +50,9 @@ enum Command {
         /// Output folder (default results/<experiment name>).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Run only this backbone of the experiment (repeatable).
+        #[arg(long = "backbone")]
+        backbones: Vec<String>,
     },
     /// Inspect the registered backbones.
     Model {
@@ -196,8 +199,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             preset,
             backend,
             out,
+            backbones,
         } => {
             let opts = RunOptions {
+                backbones,
                 preset,
                 backend: BackendKind::resolve(backend)?,
                 out,
@@ -243,8 +248,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &variant,
             )?;
             println!(
-                "{} on {}: batch {} × {} points: inference {:.1} clouds/s, {} training {:.1} clouds/s, peak RSS {:.0} MB",
-                r.backbone, r.backend, r.batch, r.points, r.infer_clouds_per_s, r.variant, r.train_clouds_per_s, r.peak_rss_mb
+                "{} on {}: batch {} × {} points: inference {:.1} clouds/s; {} training {:.1} clouds/s ({:.1} of the new environment); peak RSS {:.0} MB",
+                r.backbone, r.backend, r.batch, r.points, r.infer_clouds_per_s, r.variant, r.train_clouds_per_s, r.new_clouds_per_s, r.peak_rss_mb
             );
             if let Some(path) = json {
                 ccl::fsutil::write_atomic(

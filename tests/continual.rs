@@ -392,3 +392,64 @@ proptest! {
         }
     }
 }
+
+/// flex and ndarray always; wgpu when it has an adapter, and always in CI.
+fn backends() -> Vec<BackendKind> {
+    let mut out = vec![BackendKind::Flex, BackendKind::Ndarray];
+    let required = std::env::var("CI").is_ok() || std::env::var("CCL_REQUIRE_WGPU").is_ok();
+    match BackendKind::Wgpu.device() {
+        Ok(_) => out.push(BackendKind::Wgpu),
+        Err(e) if required => panic!("wgpu is required here but unavailable: {e}"),
+        Err(e) => eprintln!("skipping wgpu: {e}"),
+    }
+    out
+}
+
+#[test]
+fn backends_agree_on_a_ccl_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ref.bpk");
+    let head_path = dir.path().join("head.bpk");
+    let reference = encoder(&flex(), 6);
+    ccl::model::checkpoint::save(&reference.backbone, "pointnetvlad-small", &path).unwrap();
+    ccl::model::checkpoint::save_module(reference.head.as_ref().unwrap(), &head_path).unwrap();
+    // One batch of four current pairs beside four memory pairs, in a continual step: the
+    // key pass, the pool, the teacher and both losses all take part.
+    let mut set = toy_set(8);
+    set.current = 8;
+    set.memory_pairs = (4..8).map(|p| [2 * p, 2 * p + 1]).collect();
+    let mut results = vec![];
+    for kind in backends() {
+        let train = kind.device().unwrap().autodiff();
+        let backbone = ccl::model::checkpoint::load(&path, "pointnetvlad-small", &train).unwrap();
+        let head = ccl::model::checkpoint::load_module(
+            ccl::model::head::ProjectionHead::new(256, 128, &train),
+            &head_path,
+        )
+        .unwrap();
+        let mut learner = ContinualLearner::new(
+            Encoder {
+                backbone,
+                head: Some(head),
+            },
+            method("ccl").unwrap(),
+            config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),
+            256,
+            &train,
+        );
+        let log = learner.train_step(&set, 1, 9, false).unwrap();
+        assert_eq!(log.losses.len(), 1);
+        results.push((kind, log.losses[0], log.distillation[0]));
+    }
+    let (_, l0, d0) = results[0];
+    for &(kind, l, d) in &results[1..] {
+        assert!(
+            (l - l0).abs() < 1e-3 * l0.abs().max(1.0),
+            "{kind:?}: loss {l} vs {l0}"
+        );
+        assert!(
+            (d - d0).abs() < 1e-3 * d0.abs().max(1e-2),
+            "{kind:?}: KD {d} vs {d0}"
+        );
+    }
+}

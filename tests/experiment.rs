@@ -14,6 +14,7 @@ fn options(tmp: &Path, out: &str) -> RunOptions {
         out: Some(tmp.join(out)),
         data_root: tmp.join("data"),
         progress: false,
+        backbones: vec![],
     }
 }
 
@@ -112,6 +113,30 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     std::fs::remove_file(dir.join("row3.json")).unwrap();
     let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
     assert_eq!(resumed[0].recall_matrix, cell.recall_matrix);
+
+    // Another experiment with a cell of identical settings (under another name) copies it.
+    let other = tmp.path().join("other.toml");
+    let base = std::fs::read_to_string(smoke_experiment()).unwrap();
+    let first_variant = base
+        .split("[[variant]]")
+        .take(2)
+        .collect::<Vec<_>>()
+        .join("[[variant]]");
+    std::fs::write(
+        &other,
+        first_variant
+            .replace("name = \"smoke\"", "name = \"other\"")
+            .replace("name = \"a\"", "name = \"fine-tuning\""),
+    )
+    .unwrap();
+    let (_, copied) = run(&other, &options(tmp.path(), "other")).unwrap();
+    assert_eq!(copied[0].recall_matrix, cell.recall_matrix);
+    let log = std::fs::read_to_string(tmp.path().join("other/log.txt")).unwrap();
+    assert!(log.contains("copying its finished steps"), "{log}");
+    let mut only = options(tmp.path(), "other");
+    only.backbones = vec!["pointnetvlad".into()];
+    let e = run(&other, &only).unwrap_err().to_string();
+    assert!(e.contains("--backbone pointnetvlad: not one of"), "{e}");
 
     // A changed experiment may not write into the same results.
     let changed = tmp.path().join("changed.toml");

@@ -40,6 +40,8 @@ pub struct RunOptions {
     /// Where presets are generated (default `data`).
     pub data_root: PathBuf,
     pub progress: bool,
+    /// Run only these of the experiment's backbones (all when empty).
+    pub backbones: Vec<String>,
 }
 
 /// The recall row written after each finished step of a cell.
@@ -99,7 +101,19 @@ impl Log {
 
 /// Runs (or resumes) an experiment; returns its output folder and cells.
 pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellResult>)> {
-    let exp = Experiment::load(experiment)?;
+    let mut exp = Experiment::load(experiment)?;
+    if !opts.backbones.is_empty() {
+        if let Some(b) = opts.backbones.iter().find(|b| !exp.backbones.contains(b)) {
+            return Err(Error::config(
+                experiment,
+                format!(
+                    "--backbone {b}: not one of the experiment's backbones ({})",
+                    exp.backbones.join(", ")
+                ),
+            ));
+        }
+        exp.backbones.retain(|b| opts.backbones.contains(b));
+    }
     let protocol_path = resolve_protocol(&exp, opts)?;
     let protocol = Protocol::load(&protocol_path)?;
     let out = opts
@@ -166,6 +180,14 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         .join(format!("{}__{}__s{}", variant.name, name, seed)),
                     log: &log,
                     progress: opts.progress,
+                    fingerprint: cell_fingerprint(
+                        &exp,
+                        variant,
+                        name,
+                        seed,
+                        &protocol_path,
+                        opts.backend,
+                    ),
                 };
                 cells.push(run_cell(&ctx)?);
                 write_reports(&out, &exp, &cells)?;
@@ -203,6 +225,93 @@ struct CellContext<'a> {
     dir: PathBuf,
     log: &'a Log,
     progress: bool,
+    /// Everything that determines the cell's numbers (not its name), as `cell.toml`.
+    fingerprint: String,
+}
+
+/// The settings a cell's results depend on, as TOML: two cells with the same fingerprint
+/// compute the same numbers, whatever their variant is called.
+fn cell_fingerprint(
+    exp: &Experiment,
+    variant: &Variant,
+    backbone: &str,
+    seed: u64,
+    protocol: &Path,
+    backend: BackendKind,
+) -> String {
+    #[derive(Serialize)]
+    struct Fingerprint<'a> {
+        protocol: &'a Path,
+        backend: &'a str,
+        backbone: &'a str,
+        seed: u64,
+        eval_batch: usize,
+        variant: &'a Variant,
+        training: &'a crate::learn::config::TrainingConfig,
+    }
+    let mut anonymous = variant.clone();
+    anonymous.name = String::new();
+    anonymous.description = String::new();
+    let protocol = std::fs::canonicalize(protocol).unwrap_or_else(|_| protocol.to_path_buf());
+    toml::to_string_pretty(&Fingerprint {
+        protocol: &protocol,
+        backend: backend.name(),
+        backbone,
+        seed,
+        eval_batch: exp.eval_batch,
+        variant: &anonymous,
+        training: &exp.training,
+    })
+    .expect("fingerprint serialises")
+}
+
+/// Finished steps in a cell folder.
+fn finished_steps(dir: &Path) -> usize {
+    (0..)
+        .take_while(|&k| {
+            let f = step_files(dir, k);
+            f.checkpoint.is_file() && f.row.is_file()
+        })
+        .count()
+}
+
+/// A cell of a sibling results folder (same parent) with the same fingerprint and more
+/// finished steps than `c`'s, if any.
+fn reusable_cell(c: &CellContext) -> Option<PathBuf> {
+    let results_root = c.dir.parent()?.parent()?.parent()?;
+    let own = finished_steps(&c.dir);
+    let mut best: Option<(usize, PathBuf)> = None;
+    for experiment in std::fs::read_dir(results_root).ok()?.flatten() {
+        let Ok(cells) = std::fs::read_dir(experiment.path().join("cells")) else {
+            continue;
+        };
+        for cell in cells.flatten() {
+            let dir = cell.path();
+            if dir == c.dir {
+                continue;
+            }
+            let same =
+                std::fs::read_to_string(dir.join("cell.toml")).is_ok_and(|f| f == c.fingerprint);
+            let steps = finished_steps(&dir);
+            if same && steps > own && best.as_ref().is_none_or(|(b, _)| steps > *b) {
+                best = Some((steps, dir));
+            }
+        }
+    }
+    best.map(|(_, dir)| dir)
+}
+
+/// Copies the step files of `from` into `to`.
+fn copy_cell(from: &Path, to: &Path) -> Result<()> {
+    for entry in std::fs::read_dir(from).at(from)?.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with("step") || name.starts_with("row") {
+            let target = to.join(entry.file_name());
+            std::fs::copy(entry.path(), &target).at(&target)?;
+        }
+    }
+    Ok(())
 }
 
 /// The files of a cell's step `k`: checkpoint, projection head, memory bank, recall row.
@@ -245,6 +354,27 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
     let entry = backbone(c.backbone)?;
     let strategy = c.variant.strategy();
     std::fs::create_dir_all(&c.dir).at(&c.dir)?;
+    let fingerprint_path = c.dir.join("cell.toml");
+    match std::fs::read_to_string(&fingerprint_path) {
+        Ok(f) if f != c.fingerprint => {
+            return Err(Error::config(
+                &fingerprint_path,
+                "this cell was computed with other settings; remove the folder to start it over",
+            ))
+        }
+        Ok(_) => {}
+        Err(_) => write_atomic(&fingerprint_path, c.fingerprint.as_bytes())?,
+    }
+    if let Some(from) = reusable_cell(c) {
+        c.log.line(&format!(
+            "{} / {} / seed {}: same settings as {}; copying its finished steps",
+            c.variant.name,
+            c.backbone,
+            c.seed,
+            from.display()
+        ));
+        copy_cell(&from, &c.dir)?;
+    }
     let steps: Vec<String> = if strategy.joint {
         vec!["joint".into()]
     } else {
@@ -283,7 +413,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         entry.points,
         c.train_device,
     );
-    for k in records.len()..steps.len() {
+    for (k, step_name) in steps.iter().enumerate().skip(records.len()) {
         let set = if strategy.joint {
             TrainingSet::joint(c.envs, c.tuples)
         } else {
@@ -311,7 +441,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         .recalls;
         let record = StepRecord {
             step: k,
-            environment: steps[k].clone(),
+            environment: step_name.clone(),
             recall_at_1: recalls.iter().map(|r| r.recall_at_1).collect(),
             recall_at_1_percent: recalls.iter().map(|r| r.recall_at_1_percent).collect(),
             train_seconds: train_log.seconds,
@@ -326,7 +456,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         c.log.line(&format!(
             "{label}: step {} ({}) trained in {:.1} s at {:.1} clouds/s, final loss {:.4}; R@1 {}",
             k + 1,
-            steps[k],
+            step_name,
             record.train_seconds,
             record.clouds_per_second,
             record.final_loss,

@@ -269,7 +269,7 @@ impl TrainingConfig {
             return Err("training.optimizer.learning_rate must be positive".into());
         }
         let c = &self.contrastive;
-        if !(c.temperature > 0.0) {
+        if !c.temperature.is_finite() || c.temperature <= 0.0 {
             return Err("training.contrastive.temperature must be positive".into());
         }
         if !(0.0..=1.0).contains(&c.momentum) {
@@ -300,7 +300,7 @@ impl TrainingConfig {
                 ));
             }
         }
-        if !(self.distillation.temperature > 0.0) {
+        if !self.distillation.temperature.is_finite() || self.distillation.temperature <= 0.0 {
             return Err("training.distillation.temperature must be positive".into());
         }
         Ok(())

@@ -45,6 +45,8 @@ pub struct TrainLog {
     pub distillation: Vec<f64>,
     /// Clouds through the trained encoder (current and memory alike).
     pub clouds: usize,
+    /// Of those, clouds of the step's own environment.
+    pub current_clouds: usize,
     pub seconds: f64,
 }
 
@@ -225,6 +227,7 @@ impl ContinualLearner {
                 log.losses.push(value);
                 log.distillation.extend(loss.distillation);
                 log.clouds += batch.clouds.len();
+                log.current_clouds += batch.indices.iter().filter(|&&i| i < set.current).count();
                 bar.inc(1);
                 bar.set_message(format!(
                     "epoch {}/{epochs} loss {value:.4} {:.1} clouds/s",
