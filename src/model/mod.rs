@@ -8,9 +8,12 @@
 pub mod checkpoint;
 pub mod encoder;
 pub mod head;
+pub mod logg3d;
+pub mod minkloc3d;
 pub mod netvlad;
 pub mod pointnet;
 pub mod pointnetvlad;
+pub mod sparse;
 pub mod summary;
 
 use crate::error::{Error, Result};
@@ -39,6 +42,20 @@ macro_rules! backbones {
 
 backbones! {
     PointNetVlad(pointnetvlad::PointNetVlad),
+    MinkLoc3d(minkloc3d::MinkLoc3d),
+    LoGG3d(logg3d::LoGG3d),
+}
+
+impl Backbone {
+    /// The voxel size of a sparse-convolution backbone (normalised units), None for point
+    /// backbones.
+    pub fn voxel(&self) -> Option<f32> {
+        match self {
+            Backbone::PointNetVlad(_) => None,
+            Backbone::MinkLoc3d(m) => Some(m.voxel),
+            Backbone::LoGG3d(m) => Some(m.voxel),
+        }
+    }
 }
 
 /// Width of every backbone's descriptor.
@@ -65,6 +82,18 @@ pub const REGISTRY: &[BackboneEntry] = &[
         description: "demo-size PointNetVLAD: 1024 points, 16-16-16-32-256, 16 clusters",
         points: 1024,
         build: |d| Backbone::PointNetVlad(pointnetvlad::PointNetVladConfig::small().init(d)),
+    },
+    BackboneEntry {
+        name: "minkloc3d",
+        description: "MinkLoc3D as published: voxels of 0.01, conv0 5³, widths 32-64-64, one top-down step, GeM",
+        points: 4096,
+        build: |d| Backbone::MinkLoc3d(minkloc3d::MinkLoc3dConfig::paper().init(d)),
+    },
+    BackboneEntry {
+        name: "logg3d",
+        description: "LoGG3D-Net as CCL uses it: sparse U-Net, widths ×0.64, per-point head, global max pool",
+        points: 4096,
+        build: |d| Backbone::LoGG3d(logg3d::LoGG3dConfig::ccl().init(d)),
     },
 ];
 

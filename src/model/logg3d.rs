@@ -1,0 +1,188 @@
+//! LoGG3D-Net (Vidanapathirana et al., ICRA 2022) as CCL uses it (REFERENCE §7): the sparse
+//! convolutional U-Net of SPVCNN with width factor 0.64, a per-point head to 256, and a global
+//! max pool over each cloud. Left out, as CCL leaves them out: SPVCNN's point branches (the
+//! per-point MLPs fused back into the voxel stages), second-order pooling and the local
+//! consistency loss.
+//!
+//! stem (two 3³ convs) → four down stages [2³ stride-2 conv → two residual blocks] →
+//! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
+
+use super::minkloc3d::{norm, voxelize};
+use super::sparse::{max_per_cloud, SparseConv3d, SparseConvTranspose3d, SparseTensor};
+use burn::module::Module;
+use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+/// Convolution (or transposed convolution) → BatchNorm → ReLU.
+#[derive(Module, Debug)]
+pub struct ConvBlock {
+    conv: Option<SparseConv3d>,
+    deconv: Option<SparseConvTranspose3d>,
+    bn: BatchNorm,
+}
+
+impl ConvBlock {
+    fn conv(input: usize, output: usize, kernel: usize, stride: usize, device: &Device) -> Self {
+        ConvBlock {
+            conv: Some(SparseConv3d::new(input, output, kernel, stride, device)),
+            deconv: None,
+            bn: BatchNormConfig::new(output).init(device),
+        }
+    }
+
+    fn deconv(input: usize, output: usize, device: &Device) -> Self {
+        ConvBlock {
+            conv: None,
+            deconv: Some(SparseConvTranspose3d::new(input, output, 2, device)),
+            bn: BatchNormConfig::new(output).init(device),
+        }
+    }
+
+    fn forward(&self, x: &SparseTensor) -> SparseTensor {
+        let y = match (&self.conv, &self.deconv) {
+            (Some(c), _) => c.forward(x),
+            (None, Some(d)) => d.forward(x),
+            (None, None) => unreachable!("a block has a convolution"),
+        };
+        norm(&self.bn, y, true)
+    }
+}
+
+/// Two 3³ convolutions with BatchNorm and a residual (1×1 convolution when widths differ).
+#[derive(Module, Debug)]
+pub struct ResidualBlock {
+    conv1: SparseConv3d,
+    bn1: BatchNorm,
+    conv2: SparseConv3d,
+    bn2: BatchNorm,
+    shortcut: Option<(SparseConv3d, BatchNorm)>,
+}
+
+impl ResidualBlock {
+    fn new(input: usize, output: usize, device: &Device) -> Self {
+        ResidualBlock {
+            conv1: SparseConv3d::new(input, output, 3, 1, device),
+            bn1: BatchNormConfig::new(output).init(device),
+            conv2: SparseConv3d::new(output, output, 3, 1, device),
+            bn2: BatchNormConfig::new(output).init(device),
+            shortcut: (input != output).then(|| {
+                (
+                    SparseConv3d::new(input, output, 1, 1, device),
+                    BatchNormConfig::new(output).init(device),
+                )
+            }),
+        }
+    }
+
+    fn forward(&self, x: &SparseTensor) -> SparseTensor {
+        let h = norm(&self.bn1, self.conv1.forward(x), true);
+        let h = norm(&self.bn2, self.conv2.forward(&h), false);
+        let skip = match &self.shortcut {
+            Some((conv, bn)) => norm(bn, conv.forward(x), false).features,
+            None => x.features.clone(),
+        };
+        h.map_features(|f| relu(f + skip))
+    }
+}
+
+/// A stage: one convolution block, then two residual blocks.
+#[derive(Module, Debug)]
+pub struct Stage {
+    entry: ConvBlock,
+    blocks: Vec<ResidualBlock>,
+}
+
+impl Stage {
+    fn run(&self, x: SparseTensor) -> SparseTensor {
+        self.blocks.iter().fold(x, |x, b| b.forward(&x))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct LoGG3d {
+    stem: Vec<ConvBlock>,
+    down: Vec<Stage>,
+    up: Vec<Stage>,
+    head: Linear,
+    /// Voxel size in normalised units.
+    pub voxel: f32,
+}
+
+/// Widths of a LoGG3D-Net.
+#[derive(Clone, Debug)]
+pub struct LoGG3dConfig {
+    /// Stem, four down stages, four up stages.
+    pub channels: [usize; 9],
+    pub input: usize,
+    pub features: usize,
+    pub voxel: f32,
+}
+
+impl LoGG3dConfig {
+    /// SPVCNN's widths (32, 32, 64, 128, 256, 256, 128, 96, 96) × 0.64, as CCL configures it.
+    pub fn ccl() -> LoGG3dConfig {
+        LoGG3dConfig {
+            channels: [20, 20, 40, 81, 163, 163, 81, 61, 61],
+            input: 1,
+            features: 256,
+            voxel: 0.01,
+        }
+    }
+
+    pub fn init(&self, device: &Device) -> LoGG3d {
+        let c = self.channels;
+        let stem = vec![
+            ConvBlock::conv(self.input, c[0], 3, 1, device),
+            ConvBlock::conv(c[0], c[0], 3, 1, device),
+        ];
+        let down = (1..5)
+            .map(|i| Stage {
+                entry: ConvBlock::conv(c[i - 1], c[i - 1], 2, 2, device),
+                blocks: vec![
+                    ResidualBlock::new(c[i - 1], c[i], device),
+                    ResidualBlock::new(c[i], c[i], device),
+                ],
+            })
+            .collect();
+        // Up stage i maps c[4 + i - 1] → c[4 + i] and concatenates the skip of width c[4 - i].
+        let up = (1..5)
+            .map(|i| Stage {
+                entry: ConvBlock::deconv(c[3 + i], c[4 + i], device),
+                blocks: vec![
+                    ResidualBlock::new(c[4 + i] + c[4 - i], c[4 + i], device),
+                    ResidualBlock::new(c[4 + i], c[4 + i], device),
+                ],
+            })
+            .collect();
+        LoGG3d {
+            stem,
+            down,
+            up,
+            head: LinearConfig::new(c[8], self.features).init(device),
+            voxel: self.voxel,
+        }
+    }
+}
+
+impl LoGG3d {
+    /// Clouds [B, N, 3] (normalised) → descriptors [B, 256].
+    pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
+        let x = voxelize(clouds, self.voxel);
+        let x = self.stem.iter().fold(x, |x, b| b.forward(&x)); // stride 1, 20
+        let mut skips = vec![x.clone()];
+        let mut x = x;
+        for stage in &self.down {
+            x = stage.run(stage.entry.forward(&x)); // strides 2, 4, 8, 16
+            skips.push(x.clone());
+        }
+        for (i, stage) in self.up.iter().enumerate() {
+            let up = stage.entry.forward(&x); // strides 8, 4, 2, 1
+            let skip = &skips[3 - i];
+            let joined = up.map_features(|f| Tensor::cat(vec![f, skip.features.clone()], 1));
+            x = stage.run(joined);
+        }
+        let per_point = x.map_features(|f| self.head.forward(f)); // [M, 256]
+        max_per_cloud(&per_point) // [B, 256]
+    }
+}

@@ -1,0 +1,171 @@
+//! MinkLoc3D (Komorowski, WACV 2021) as REFERENCE §7 gives it: a sparse-voxel feature pyramid
+//! with one top-down step and GeM pooling.
+//!
+//! clouds → quantise (0.01, feature 1) → conv0 5³ → three stages of [2³ stride-2 conv →
+//! BasicBlock] (widths 32, 64, 64; strides 2, 4, 8) → 1×1 conv to 256 at stride 8 →
+//! 2³ transposed conv to stride 4 + 1×1 conv of the stride-4 features → GeM → 256-d.
+
+use super::sparse::tensor::MAX_VOXEL;
+use super::sparse::{quantize, Gem, SparseConv3d, SparseConvTranspose3d, SparseTensor};
+use burn::module::Module;
+use burn::nn::{BatchNorm, BatchNormConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+/// BatchNorm over the rows of a sparse tensor, then optionally ReLU.
+pub fn norm(bn: &BatchNorm, x: SparseTensor, activate: bool) -> SparseTensor {
+    x.map_features(|f| {
+        let f = bn.forward(f);
+        if activate {
+            relu(f)
+        } else {
+            f
+        }
+    })
+}
+
+/// Two 3³ convolutions with BatchNorm and a residual connection (a 1×1 convolution with
+/// BatchNorm when the width changes).
+#[derive(Module, Debug)]
+pub struct BasicBlock {
+    conv1: SparseConv3d,
+    bn1: BatchNorm,
+    conv2: SparseConv3d,
+    bn2: BatchNorm,
+    shortcut: Option<(SparseConv3d, BatchNorm)>,
+}
+
+impl BasicBlock {
+    pub fn new(input: usize, output: usize, device: &Device) -> BasicBlock {
+        BasicBlock {
+            conv1: SparseConv3d::new(input, output, 3, 1, device),
+            bn1: BatchNormConfig::new(output).init(device),
+            conv2: SparseConv3d::new(output, output, 3, 1, device),
+            bn2: BatchNormConfig::new(output).init(device),
+            shortcut: (input != output).then(|| {
+                (
+                    SparseConv3d::new(input, output, 1, 1, device),
+                    BatchNormConfig::new(output).init(device),
+                )
+            }),
+        }
+    }
+
+    pub fn forward(&self, x: &SparseTensor) -> SparseTensor {
+        let h = norm(&self.bn1, self.conv1.forward(x), true);
+        let h = norm(&self.bn2, self.conv2.forward(&h), false);
+        let skip = match &self.shortcut {
+            Some((conv, bn)) => norm(bn, conv.forward(x), false).features,
+            None => x.features.clone(),
+        };
+        h.map_features(|f| relu(f + skip))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct MinkLoc3d {
+    conv0: SparseConv3d,
+    bn0: BatchNorm,
+    down: Vec<SparseConv3d>,
+    down_bn: Vec<BatchNorm>,
+    blocks: Vec<BasicBlock>,
+    top: SparseConv3d,
+    up: SparseConvTranspose3d,
+    lateral: SparseConv3d,
+    pool: Gem,
+    /// Voxel size in normalised units.
+    pub voxel: f32,
+}
+
+/// Widths and sizes of a MinkLoc3D.
+#[derive(Clone, Debug)]
+pub struct MinkLoc3dConfig {
+    pub planes: Vec<usize>,
+    pub conv0_kernel: usize,
+    pub features: usize,
+    pub voxel: f32,
+}
+
+impl MinkLoc3dConfig {
+    /// The published configuration (≈1.06 M parameters).
+    pub fn paper() -> MinkLoc3dConfig {
+        MinkLoc3dConfig {
+            planes: vec![32, 64, 64],
+            conv0_kernel: 5,
+            features: 256,
+            voxel: 0.01,
+        }
+    }
+
+    pub fn init(&self, device: &Device) -> MinkLoc3d {
+        let p = &self.planes;
+        let mut width = p[0];
+        let (mut down, mut down_bn, mut blocks) = (vec![], vec![], vec![]);
+        for &plane in p {
+            down.push(SparseConv3d::new(width, width, 2, 2, device));
+            down_bn.push(BatchNormConfig::new(width).init(device));
+            blocks.push(BasicBlock::new(width, plane, device));
+            width = plane;
+        }
+        let f = self.features;
+        MinkLoc3d {
+            conv0: SparseConv3d::new(1, p[0], self.conv0_kernel, 1, device),
+            bn0: BatchNormConfig::new(p[0]).init(device),
+            down,
+            down_bn,
+            blocks,
+            top: SparseConv3d::new(p[p.len() - 1], f, 1, 1, device),
+            up: SparseConvTranspose3d::new(f, f, 2, device),
+            lateral: SparseConv3d::new(p[p.len() - 2], f, 1, 1, device),
+            pool: Gem::new(3.0, 1e-6, device),
+            voxel: self.voxel,
+        }
+    }
+}
+
+impl MinkLoc3d {
+    /// Clouds [B, N, 3] (normalised) → descriptors [B, 256].
+    pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
+        let x = voxelize(clouds, self.voxel);
+        let mut x = norm(&self.bn0, self.conv0.forward(&x), true); // stride 1, 32
+        let mut pyramid = vec![];
+        for ((conv, bn), block) in self.down.iter().zip(&self.down_bn).zip(&self.blocks) {
+            x = block.forward(&norm(bn, conv.forward(&x), true)); // strides 2, 4, 8
+            pyramid.push(x.clone());
+        }
+        let top = self.top.forward(&x); // stride 8, 256
+        let up = self.up.forward(&top); // stride 4, 256
+        let lateral = self.lateral.forward(&pyramid[pyramid.len() - 2]); // stride 4, 256
+        let fused = up.map_features(|f| f + lateral.features);
+        self.pool.forward(&fused) // [B, 256]
+    }
+}
+
+/// Host-side quantisation of a batch of clouds [B, N, 3] into a sparse tensor on their device.
+/// The loaders normalise clouds into [−1, 1]³, far inside the quantisation range; a point that
+/// is not (a non-finite or far-away coordinate) is clamped onto the range's boundary (NaN onto
+/// 0) rather than failing a forward pass. Use [`quantize`] directly for checked input.
+pub fn voxelize(clouds: Tensor<3>, voxel: f32) -> SparseTensor {
+    let [b, n, _] = clouds.dims();
+    assert!(n > 0, "a batch of clouds with no points");
+    let device = clouds.device();
+    let limit = MAX_VOXEL as f32 * voxel;
+    let flat: Vec<f32> = clouds
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float clouds");
+    let fix = |v: f32| {
+        if v.is_nan() {
+            0.0
+        } else {
+            v.clamp(-limit, limit)
+        }
+    };
+    let points: Vec<[f32; 3]> = flat
+        .chunks(3)
+        .map(|p| [fix(p[0]), fix(p[1]), fix(p[2])])
+        .collect();
+    let per_cloud: Vec<&[[f32; 3]]> = (0..b).map(|i| &points[i * n..(i + 1) * n]).collect();
+    quantize(&per_cloud, voxel, &device).expect("clamped, non-empty clouds quantise")
+}

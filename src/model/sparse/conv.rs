@@ -1,0 +1,135 @@
+//! Sparse 3D convolution and its transpose, from differentiable tensor ops: gather the input
+//! rows of every (input, output, offset) pair, multiply each offset's rows by its weight
+//! matrix, and index-add the products into the output rows. Burn's autodiff gives the
+//! backward pass (gather ↔ index-add).
+
+use super::kernel_map::{KernelMap, MapKind};
+use super::tensor::SparseTensor;
+use burn::module::{Module, Param};
+use burn::nn::Initializer;
+use burn::tensor::{Device, IndexingUpdateOp, Tensor};
+
+/// out[o] = Σ_δ in[o + δ] · W_δ over the pairs of `map`; `weight`: [k³, C_in, C_out].
+fn convolve(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2> {
+    let [_, cin, cout] = weight.dims();
+    let device = features.device();
+    let gathered = features.select(0, map.input.clone()); // [pairs, C_in]
+    let mut products = Vec::with_capacity(map.offsets.len());
+    let mut start = 0;
+    for &(k, n) in &map.offsets {
+        let w = weight
+            .clone()
+            .slice([k..k + 1, 0..cin, 0..cout])
+            .reshape([cin, cout]);
+        products.push(gathered.clone().slice([start..start + n, 0..cin]).matmul(w)); // [n, C_out]
+        start += n;
+    }
+    let out = Tensor::zeros([map.out_len, cout], &device);
+    if products.is_empty() {
+        return out;
+    }
+    out.select_assign(
+        0,
+        map.output.clone(),
+        Tensor::cat(products, 0),
+        IndexingUpdateOp::Add,
+    )
+}
+
+/// A sparse convolution of `x` with `weight` [k³, C_in, C_out], stride 1 or 2.
+pub fn sparse_conv(
+    x: &SparseTensor,
+    weight: Tensor<3>,
+    kernel: usize,
+    stride: usize,
+) -> SparseTensor {
+    if kernel == 1 && stride == 1 {
+        let [_, cin, cout] = weight.dims();
+        return x.with(x.features.clone().matmul(weight.reshape([cin, cout])));
+    }
+    let kind = if stride == 1 {
+        MapKind::Same
+    } else {
+        MapKind::Down
+    };
+    let map = x.context.map(x.stride, kernel, kind);
+    SparseTensor {
+        features: convolve(x.features.clone(), weight, &map),
+        stride: x.stride * stride as i32,
+        context: x.context.clone(),
+    }
+}
+
+/// The transposed stride-2 convolution of `x` (at stride 2s) onto the coordinates of stride s.
+pub fn sparse_conv_transpose(x: &SparseTensor, weight: Tensor<3>, kernel: usize) -> SparseTensor {
+    assert!(
+        x.stride >= 2,
+        "a transposed convolution needs a downsampled input"
+    );
+    let map = x.context.map(x.stride, kernel, MapKind::Up);
+    SparseTensor {
+        features: convolve(x.features.clone(), weight, &map),
+        stride: x.stride / 2,
+        context: x.context.clone(),
+    }
+}
+
+fn init_weight(volume: usize, input: usize, output: usize, device: &Device) -> Param<Tensor<3>> {
+    // PyTorch's convolution default: U(−1/√fan_in, 1/√fan_in), fan_in = k³·C_in.
+    let bound = 1.0 / ((volume * input) as f64).sqrt();
+    Initializer::Uniform {
+        min: -bound,
+        max: bound,
+    }
+    .init([volume, input, output], device)
+}
+
+/// A sparse convolution without bias, stride 1 (the output keeps the input's coordinates)
+/// or 2 (downsampling).
+#[derive(Module, Debug)]
+pub struct SparseConv3d {
+    /// [k³, C_in, C_out], offsets in [`super::kernel_map::offsets`] order.
+    pub weight: Param<Tensor<3>>,
+    pub kernel: usize,
+    pub stride: usize,
+}
+
+impl SparseConv3d {
+    pub fn new(input: usize, output: usize, kernel: usize, stride: usize, device: &Device) -> Self {
+        assert!(
+            stride == 1 || stride == 2,
+            "sparse convolutions have stride 1 or 2"
+        );
+        SparseConv3d {
+            weight: init_weight(kernel.pow(3), input, output, device),
+            kernel,
+            stride,
+        }
+    }
+
+    pub fn forward(&self, x: &SparseTensor) -> SparseTensor {
+        sparse_conv(x, self.weight.val(), self.kernel, self.stride)
+    }
+}
+
+/// The transposed stride-2 convolution: from stride 2s back onto the coordinates of stride s,
+/// through the downsampling map with inputs and outputs swapped.
+#[derive(Module, Debug)]
+pub struct SparseConvTranspose3d {
+    /// [k³, C_in, C_out].
+    pub weight: Param<Tensor<3>>,
+    pub kernel: usize,
+}
+
+impl SparseConvTranspose3d {
+    pub fn new(input: usize, output: usize, kernel: usize, device: &Device) -> Self {
+        SparseConvTranspose3d {
+            weight: init_weight(kernel.pow(3), input, output, device),
+            kernel,
+        }
+    }
+
+    pub fn forward(&self, x: &SparseTensor) -> SparseTensor {
+        sparse_conv_transpose(x, self.weight.val(), self.kernel)
+    }
+}

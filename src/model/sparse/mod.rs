@@ -1,0 +1,11 @@
+//! Sparse voxel convolution written with Burn's tensor ops, so it runs (and differentiates) on
+//! every backend: coordinates and kernel maps on the CPU, features on the device.
+
+pub mod conv;
+pub mod kernel_map;
+pub mod pool;
+pub mod tensor;
+
+pub use conv::{sparse_conv, sparse_conv_transpose, SparseConv3d, SparseConvTranspose3d};
+pub use pool::{max_per_cloud, mean_per_cloud, Gem};
+pub use tensor::{from_coords, quantize, Coord, SparseTensor};

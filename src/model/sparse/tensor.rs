@@ -1,0 +1,232 @@
+//! A sparse voxel tensor: integer coordinates (batch, x, y, z) at a tensor stride, and one
+//! feature row per coordinate. Coordinates live on the CPU; features are a Burn tensor on any
+//! device. Every tensor of one forward pass shares a [`Context`] that holds each stride's
+//! coordinate set and caches the kernel maps built between them, so a stride-2 convolution
+//! and the transposed convolution that undoes it share their map.
+
+use super::kernel_map::{KernelMap, MapKind};
+use crate::error::{Error, Result};
+use burn::tensor::{Device, Tensor, TensorData};
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+use std::sync::{Arc, Mutex};
+
+/// (batch, x, y, z), in units of the finest voxel.
+pub type Coord = [i32; 4];
+
+/// The largest |voxel coordinate| accepted, so coordinates with strides and kernel offsets
+/// pack into 16 bits per axis.
+pub const MAX_VOXEL: i32 = 16_000;
+
+/// A hasher for packed coordinate keys (FxHash's multiply-rotate): the keys are already
+/// well-spread integers, and SipHash would cost more than the lookups themselves.
+#[derive(Default)]
+pub struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(b as u64);
+        }
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
+
+pub type FxHashMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
+
+/// Packs a coordinate into one hash key.
+pub fn key(c: Coord) -> u64 {
+    let axis = |v: i32| (v + 32_768) as u64 & 0xFFFF;
+    ((c[0] as u64) << 48) | (axis(c[1]) << 32) | (axis(c[2]) << 16) | axis(c[3])
+}
+
+/// The coordinate set at one tensor stride, with its hash index.
+pub struct CoordSet {
+    pub stride: i32,
+    pub coords: Vec<Coord>,
+    pub index: FxHashMap<u64, u32>,
+}
+
+impl CoordSet {
+    pub fn new(stride: i32, coords: Vec<Coord>) -> CoordSet {
+        let index = coords
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| (key(c), i as u32))
+            .collect();
+        CoordSet {
+            stride,
+            coords,
+            index,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.coords.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.coords.is_empty()
+    }
+
+    /// unique(floor(c / 2s) · 2s): the coordinates of a stride-2 convolution's output, in
+    /// order of first appearance.
+    pub fn downsample(&self) -> CoordSet {
+        let s = 2 * self.stride;
+        let mut seen = FxHashMap::default();
+        let mut coords = vec![];
+        for c in &self.coords {
+            let d = [
+                c[0],
+                c[1].div_euclid(s) * s,
+                c[2].div_euclid(s) * s,
+                c[3].div_euclid(s) * s,
+            ];
+            seen.entry(key(d)).or_insert_with(|| {
+                coords.push(d);
+            });
+        }
+        CoordSet::new(s, coords)
+    }
+
+    /// Row ranges of each cloud, if rows are grouped by batch (as quantisation writes them).
+    pub fn batch_of_rows(&self) -> Vec<usize> {
+        self.coords.iter().map(|c| c[0] as usize).collect()
+    }
+}
+
+/// Coordinate sets and kernel maps of one forward pass.
+pub struct Context {
+    pub batch: usize,
+    pub device: Device,
+    levels: Mutex<HashMap<i32, Arc<CoordSet>>>,
+    maps: Mutex<HashMap<(i32, usize, MapKind), Arc<KernelMap>>>,
+}
+
+impl Context {
+    pub fn level(&self, stride: i32) -> Arc<CoordSet> {
+        let mut levels = self.levels.lock().unwrap();
+        if let Some(l) = levels.get(&stride) {
+            return l.clone();
+        }
+        assert!(stride > 1, "the finest level is made by quantisation");
+        let finer = levels
+            .get(&(stride / 2))
+            .cloned()
+            .expect("coarser levels are made from finer ones, one stride-2 step at a time");
+        let l = Arc::new(finer.downsample());
+        levels.insert(stride, l.clone());
+        l
+    }
+
+    /// The kernel map of a convolution with `kernel` applied at input stride `stride`.
+    pub fn map(&self, stride: i32, kernel: usize, kind: MapKind) -> Arc<KernelMap> {
+        let k = (stride, kernel, kind);
+        if let Some(m) = self.maps.lock().unwrap().get(&k) {
+            return m.clone();
+        }
+        let map = Arc::new(match kind {
+            MapKind::Same => {
+                let l = self.level(stride);
+                KernelMap::build(&l, &l, kernel, &self.device)
+            }
+            MapKind::Down => KernelMap::build(
+                &self.level(stride),
+                &self.level(2 * stride),
+                kernel,
+                &self.device,
+            ),
+            MapKind::Up => self.map(stride / 2, kernel, MapKind::Down).transposed(),
+        });
+        self.maps.lock().unwrap().insert(k, map.clone());
+        map
+    }
+}
+
+#[derive(Clone)]
+pub struct SparseTensor {
+    /// [M, C], one row per coordinate of the level at `stride`.
+    pub features: Tensor<2>,
+    pub stride: i32,
+    pub context: Arc<Context>,
+}
+
+impl SparseTensor {
+    pub fn coords(&self) -> Arc<CoordSet> {
+        self.context.level(self.stride)
+    }
+
+    /// The same coordinates with other features.
+    pub fn with(&self, features: Tensor<2>) -> SparseTensor {
+        SparseTensor {
+            features,
+            stride: self.stride,
+            context: self.context.clone(),
+        }
+    }
+
+    pub fn map_features(self, f: impl FnOnce(Tensor<2>) -> Tensor<2>) -> SparseTensor {
+        let features = f(self.features);
+        SparseTensor { features, ..self }
+    }
+}
+
+/// Voxelises clouds of normalised coordinates at `voxel`: one coordinate per occupied voxel
+/// (first occurrence order, clouds in batch order), feature 1. Clouds may hold different
+/// numbers of points; an empty cloud, or a point beyond ±`MAX_VOXEL`·`voxel`, is an error.
+pub fn quantize(clouds: &[&[[f32; 3]]], voxel: f32, device: &Device) -> Result<SparseTensor> {
+    if !(voxel > 0.0 && voxel.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "voxel size {voxel} must be positive"
+        )));
+    }
+    let mut coords = vec![];
+    for (b, cloud) in clouds.iter().enumerate() {
+        if cloud.is_empty() {
+            return Err(Error::Invalid(format!("cloud {b} of the batch is empty")));
+        }
+        let mut seen = FxHashMap::default();
+        for p in cloud.iter() {
+            let mut c = [b as i32, 0, 0, 0];
+            for a in 0..3 {
+                let q = (p[a] / voxel).floor();
+                if !(q.abs() <= MAX_VOXEL as f32) {
+                    return Err(Error::Invalid(format!(
+                        "cloud {b}: point {p:?} lies outside the quantisation range ±{} (voxel {voxel}); \
+                         clouds must be normalised",
+                        MAX_VOXEL as f32 * voxel
+                    )));
+                }
+                c[a + 1] = q as i32;
+            }
+            seen.entry(key(c)).or_insert_with(|| coords.push(c));
+        }
+    }
+    let m = coords.len();
+    let features = Tensor::from_data(TensorData::new(vec![1.0f32; m], [m, 1]), device);
+    Ok(from_coords(coords, clouds.len(), features))
+}
+
+/// A sparse tensor at stride 1 from explicit coordinates and features [M, C].
+pub fn from_coords(coords: Vec<Coord>, batch: usize, features: Tensor<2>) -> SparseTensor {
+    let device = features.device();
+    let mut levels = HashMap::new();
+    levels.insert(1, Arc::new(CoordSet::new(1, coords)));
+    SparseTensor {
+        features,
+        stride: 1,
+        context: Arc::new(Context {
+            batch,
+            device,
+            levels: Mutex::new(levels),
+            maps: Mutex::new(HashMap::new()),
+        }),
+    }
+}

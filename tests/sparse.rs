@@ -1,0 +1,400 @@
+//! Sparse convolution against Burn's dense convolutions on the same voxels (forward and
+//! gradients), a numeric gradient check, GeM against the reference vector, quantisation's
+//! bad input, and the sparse backbones' sizes and backend agreement.
+
+mod common;
+
+use burn::module::Module;
+use burn::tensor::module::{conv3d, conv_transpose3d};
+use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
+use ccl::backend::BackendKind;
+use ccl::model::sparse::kernel_map::offsets;
+use ccl::model::sparse::{
+    from_coords, quantize, sparse_conv, sparse_conv_transpose, Coord, Gem, SparseTensor,
+};
+use ccl::model::{backbone, checkpoint};
+use common::{matrix, vector_case};
+use rand::{Rng, SeedableRng};
+
+const G: i32 = 6;
+const CIN: usize = 3;
+const COUT: usize = 4;
+
+fn flex() -> Device {
+    BackendKind::Flex.device().unwrap()
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec().unwrap()
+}
+
+fn random(n: usize, seed: u64) -> Vec<f32> {
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n).map(|_| r.gen_range(-1.0..1.0)).collect()
+}
+
+/// Two clouds of random voxels in a G³ grid.
+fn grid_coords(seed: u64) -> Vec<Coord> {
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut out = vec![];
+    for b in 0..2 {
+        for x in 0..G {
+            for y in 0..G {
+                for z in 0..G {
+                    if r.gen_bool(0.3) {
+                        out.push([b, x, y, z]);
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Row of coordinate c (at `scale` voxels per dense cell) in a dense [B·g³, C] layout.
+fn dense_row(c: Coord, g: i32, scale: i32) -> i64 {
+    let (x, y, z) = (c[1] / scale, c[2] / scale, c[3] / scale);
+    (((c[0] * g + x) * g + y) * g + z) as i64
+}
+
+fn ints(v: Vec<i64>, device: &Device) -> Tensor<1, Int> {
+    let n = v.len();
+    Tensor::from_data(TensorData::new(v, [n]), device)
+}
+
+/// Sparse rows scattered into a dense [B, C, g, g, g] grid (differentiably).
+fn to_dense(features: Tensor<2>, coords: &[Coord], g: i32, scale: i32) -> Tensor<5> {
+    let c = features.dims()[1];
+    let device = features.device();
+    let rows = ints(
+        coords.iter().map(|&k| dense_row(k, g, scale)).collect(),
+        &device,
+    );
+    let g = g as usize;
+    Tensor::<2>::zeros([2 * g * g * g, c], &device)
+        .select_assign(0, rows, features, IndexingUpdateOp::Add)
+        .reshape([2, g, g, g, c])
+        .permute([0, 4, 1, 2, 3])
+}
+
+/// Dense output [B, C, g, g, g] read at sparse coordinates: [M, C].
+fn from_dense(dense: Tensor<5>, coords: &[Coord], scale: i32) -> Tensor<2> {
+    let [b, c, g, _, _] = dense.dims();
+    let device = dense.device();
+    let rows = ints(
+        coords
+            .iter()
+            .map(|&k| dense_row(k, g as i32, scale))
+            .collect(),
+        &device,
+    );
+    dense
+        .permute([0, 2, 3, 4, 1])
+        .reshape([b * g * g * g, c])
+        .select(0, rows)
+}
+
+/// Sparse weight [k³, C_in, C_out] as a dense kernel [k, k, k, C_in, C_out].
+fn dense_kernel(w: Tensor<3>, k: usize) -> Tensor<5> {
+    let [_, cin, cout] = w.dims();
+    w.reshape([k, k, k, cin, cout])
+}
+
+struct Compared {
+    out: Vec<f32>,
+    grad_features: Vec<f32>,
+    grad_weight: Vec<f32>,
+}
+
+fn assert_close(a: &[f32], b: &[f32], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    let worst = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "{what}: differs by {worst}");
+}
+
+/// Runs `f(features, weight) -> output rows` and returns values and gradients of
+/// Σ output · R for a fixed R.
+fn run(
+    features: &[f32],
+    m: usize,
+    weight: &[f32],
+    k: usize,
+    f: impl Fn(Tensor<2>, Tensor<3>) -> Tensor<2>,
+) -> Compared {
+    let device = flex().autodiff();
+    let x = Tensor::<2>::from_data(TensorData::new(features.to_vec(), [m, CIN]), &device)
+        .require_grad();
+    let w = Tensor::<3>::from_data(
+        TensorData::new(weight.to_vec(), [k * k * k, CIN, COUT]),
+        &device,
+    )
+    .require_grad();
+    let out = f(x.clone(), w.clone());
+    let [rows, cols] = out.dims();
+    let r = Tensor::<2>::from_data(
+        TensorData::new(random(rows * cols, 99), [rows, cols]),
+        &device,
+    );
+    let grads = (out.clone() * r).sum().backward();
+    Compared {
+        out: values(out),
+        grad_features: values(x.grad(&grads).unwrap()),
+        grad_weight: values(w.grad(&grads).unwrap()),
+    }
+}
+
+fn check_conv(k: usize, stride: usize) {
+    let coords = grid_coords(k as u64 * 10 + stride as u64);
+    let m = coords.len();
+    let feats = random(m * CIN, 1);
+    let weight = random(k.pow(3) * CIN * COUT, 2);
+    let sparse = run(&feats, m, &weight, k, |x, w| {
+        sparse_conv(&from_coords(coords.clone(), 2, x), w, k, stride).features
+    });
+    let out_coords = if stride == 1 {
+        coords.clone()
+    } else {
+        let t = from_coords(coords.clone(), 2, Tensor::<2>::zeros([m, 1], &flex()));
+        t.context.level(2).coords.clone()
+    };
+    let dense = run(&feats, m, &weight, k, |x, w| {
+        // Odd kernels are centred (symmetric padding); even ones reach forward from the output
+        // voxel, so at stride 1 the grid gets k − 1 empty cells at its far end instead.
+        let (grid, pad) = match (k % 2, stride) {
+            (1, _) => (G, (k - 1) / 2),
+            (_, 1) => (G + k as i32 - 1, 0),
+            _ => (G, 0),
+        };
+        let input = to_dense(x, &coords, grid, 1);
+        let kernel = dense_kernel(w, k).permute([4, 3, 0, 1, 2]); // [C_out, C_in, k, k, k]
+        let out = conv3d(
+            input,
+            kernel,
+            None,
+            ConvOptions::new([stride; 3], [pad; 3], [1; 3], 1),
+        );
+        from_dense(out, &out_coords, stride as i32)
+    });
+    let what = format!("kernel {k}, stride {stride}");
+    assert_close(&sparse.out, &dense.out, &format!("{what}: output"));
+    assert_close(
+        &sparse.grad_features,
+        &dense.grad_features,
+        &format!("{what}: d/dfeatures"),
+    );
+    assert_close(
+        &sparse.grad_weight,
+        &dense.grad_weight,
+        &format!("{what}: d/dweight"),
+    );
+}
+
+#[test]
+fn sparse_convolution_equals_dense_convolution_on_the_same_voxels() {
+    for k in [2, 3, 5] {
+        for stride in [1, 2] {
+            check_conv(k, stride);
+        }
+    }
+}
+
+#[test]
+fn transposed_convolution_equals_dense_transposed_convolution() {
+    let fine = grid_coords(7);
+    let probe = from_coords(
+        fine.clone(),
+        2,
+        Tensor::<2>::zeros([fine.len(), 1], &flex()),
+    );
+    let coarse = probe.context.level(2).coords.clone();
+    let m = coarse.len();
+    let feats = random(m * CIN, 3);
+    let weight = random(8 * CIN * COUT, 4);
+    let sparse = run(&feats, m, &weight, 2, |x, w| {
+        let fine_tensor = from_coords(
+            fine.clone(),
+            2,
+            Tensor::<2>::zeros([fine.len(), 1], &x.device()),
+        );
+        let coarse_tensor = SparseTensor {
+            features: x,
+            stride: 2,
+            context: fine_tensor.context.clone(),
+        };
+        let out = sparse_conv_transpose(&coarse_tensor, w, 2);
+        assert_eq!(out.stride, 1);
+        out.features
+    });
+    let dense = run(&feats, m, &weight, 2, |x, w| {
+        let input = to_dense(x, &coarse, G / 2, 2);
+        let kernel = dense_kernel(w, 2).permute([3, 4, 0, 1, 2]); // [C_in, C_out, k, k, k]
+        let out = conv_transpose3d(
+            input,
+            kernel,
+            None,
+            ConvTransposeOptions::new([2; 3], [0; 3], [0; 3], [1; 3], 1),
+        );
+        from_dense(out, &fine, 1)
+    });
+    assert_close(&sparse.out, &dense.out, "transposed: output");
+    assert_close(
+        &sparse.grad_features,
+        &dense.grad_features,
+        "transposed: d/dfeatures",
+    );
+    assert_close(
+        &sparse.grad_weight,
+        &dense.grad_weight,
+        "transposed: d/dweight",
+    );
+}
+
+#[test]
+fn numeric_gradient_of_a_sparse_layer() {
+    let coords = grid_coords(11);
+    let m = coords.len();
+    let feats = random(m * CIN, 5);
+    let weight = random(27 * CIN * COUT, 6);
+    // Σ out², which is not linear in the weights.
+    let loss = |w: Tensor<3>, device: &Device| {
+        let x = Tensor::<2>::from_data(TensorData::new(feats.clone(), [m, CIN]), device);
+        let out = sparse_conv(&from_coords(coords.clone(), 2, x), w, 3, 1).features;
+        (out.clone() * out).sum()
+    };
+    let weight_tensor = |w: &[f32], d: &Device| {
+        Tensor::<3>::from_data(TensorData::new(w.to_vec(), [27, CIN, COUT]), d)
+    };
+    let device = flex().autodiff();
+    let w = weight_tensor(&weight, &device).require_grad();
+    let grads = loss(w.clone(), &device).backward();
+    let g = values(w.grad(&grads).unwrap());
+    let f = |w: &[f32]| loss(weight_tensor(w, &flex()), &flex()).into_scalar::<f32>() as f64;
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..12 {
+        let i = r.gen_range(0..weight.len());
+        let h = 1e-2f32;
+        let (mut plus, mut minus) = (weight.clone(), weight.clone());
+        plus[i] += h;
+        minus[i] -= h;
+        let numeric = (f(&plus) - f(&minus)) / (2.0 * h as f64);
+        assert!(
+            (numeric - g[i] as f64).abs() <= 2e-2 * numeric.abs().max(1.0),
+            "weight {i}: numeric {numeric}, autodiff {}",
+            g[i]
+        );
+    }
+}
+
+#[test]
+fn kernel_offsets_follow_the_engines_convention() {
+    assert_eq!(offsets(3, 2)[0], [-2, -2, -2]);
+    assert_eq!(offsets(3, 2)[13], [0, 0, 0]);
+    assert_eq!(offsets(2, 4)[7], [4, 4, 4]);
+    assert_eq!(offsets(5, 1).len(), 125);
+}
+
+#[test]
+fn gem_matches_reference() {
+    let case = vector_case("gem");
+    let x = matrix(&case["inputs"]["x"]);
+    let (m, c) = (x.len(), x[0].len());
+    let device = flex();
+    let feats: Vec<f32> = x.iter().flatten().map(|&v| v as f32).collect();
+    let coords: Vec<Coord> = (0..m as i32).map(|i| [0, i, 0, 0]).collect();
+    let t = from_coords(
+        coords,
+        1,
+        Tensor::from_data(TensorData::new(feats, [m, c]), &device),
+    );
+    let gem = Gem::new(
+        case["inputs"]["p"].as_f64().unwrap(),
+        case["inputs"]["eps"].as_f64().unwrap(),
+        &device,
+    );
+    let got = values(gem.forward(&t));
+    let want: Vec<f64> = case["expected"]["pooled"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for (g, w) in got.iter().zip(&want) {
+        assert!(
+            (*g as f64 - w).abs() < 1e-4 * w.abs().max(1.0),
+            "{got:?} vs {want:?}"
+        );
+    }
+}
+
+#[test]
+fn quantisation_handles_bad_and_uneven_input() {
+    let device = flex();
+    let a: Vec<[f32; 3]> = vec![[0.0, 0.0, 0.0], [0.001, 0.002, 0.003], [0.5, -0.5, 0.25]];
+    let b: Vec<[f32; 3]> = vec![[0.1, 0.1, 0.1]];
+    // Clouds of different sizes: voxels per cloud, duplicates merged.
+    let t = quantize(&[&a, &b], 0.01, &device).unwrap();
+    assert_eq!(t.coords().batch_of_rows(), vec![0, 0, 1]);
+    let empty: Vec<[f32; 3]> = vec![];
+    let e = quantize(&[&a, &empty], 0.01, &device)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("cloud 1") && e.contains("empty"), "{e}");
+    let far = vec![[1000.0f32, 0.0, 0.0]];
+    let e = quantize(&[&far], 0.01, &device).err().unwrap().to_string();
+    assert!(e.contains("outside the quantisation range"), "{e}");
+    let nan = vec![[f32::NAN, 0.0, 0.0]];
+    assert!(quantize(&[&nan], 0.01, &device).is_err());
+}
+
+#[test]
+fn sparse_backbones_have_their_published_sizes() {
+    for (name, published) in [("minkloc3d", 1.06e6), ("logg3d", 8.8e6)] {
+        let entry = backbone(name).unwrap();
+        let n = (entry.build)(&flex()).num_params() as f64;
+        assert!(
+            (n - published).abs() / published < 0.02,
+            "{name}: {n} parameters"
+        );
+    }
+}
+
+#[test]
+fn backends_agree_on_a_minkloc3d_forward() {
+    let mut kinds = vec![BackendKind::Flex, BackendKind::Ndarray];
+    let required = std::env::var("CI").is_ok() || std::env::var("CCL_REQUIRE_WGPU").is_ok();
+    match BackendKind::Wgpu.device() {
+        Ok(_) => kinds.push(BackendKind::Wgpu),
+        Err(e) if required => panic!("wgpu is required here but unavailable: {e}"),
+        Err(e) => eprintln!("skipping wgpu: {e}"),
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.bpk");
+    checkpoint::save(
+        &(backbone("minkloc3d").unwrap().build)(&flex()),
+        "minkloc3d",
+        &path,
+    )
+    .unwrap();
+    let clouds = random(2 * 512 * 3, 8);
+    let mut outputs = vec![];
+    for kind in kinds {
+        let device = kind.device().unwrap();
+        let model = checkpoint::load(&path, "minkloc3d", &device).unwrap();
+        let x = Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device);
+        outputs.push((kind, values(model.valid().forward(x))));
+    }
+    for (kind, v) in &outputs[1..] {
+        let worst = v
+            .iter()
+            .zip(&outputs[0].1)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-4, "{kind:?}: differs from flex by {worst}");
+    }
+}
