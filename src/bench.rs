@@ -11,6 +11,7 @@ use crate::learn::learner::{init_backbone, ContinualLearner};
 use crate::learn::strategy::{method, Memory, Strategy};
 use crate::model::backbone;
 use crate::model::encoder::Encoder;
+use crate::model::sparse::quantize;
 use crate::sim::rng::stream;
 use burn::module::Module;
 use burn::tensor::{Tensor, TensorData};
@@ -25,6 +26,8 @@ pub struct BenchReport {
     pub batch: usize,
     pub points: usize,
     pub infer_clouds_per_s: f64,
+    /// Occupied voxels per cloud, for sparse-convolution backbones (voxels/s = this × clouds/s).
+    pub voxels_per_cloud: Option<f64>,
     /// The method the training step ran (`fine-tuning`, `incloud`, `ccl`).
     pub variant: String,
     /// Clouds per second through the trained encoder in a training step (memory clouds
@@ -62,13 +65,19 @@ pub fn bench(
     let train_device = device.clone().autodiff();
     let points = entry.points;
     let mut rng = stream(7, &[1]);
-    let data: Vec<f32> = (0..batch * points * 3)
-        .map(|_| rng.gen_range(-1.0..1.0))
-        .collect();
+    let batch_clouds: Vec<Vec<[f32; 3]>> = (0..batch).map(|_| scene(points, &mut rng)).collect();
+    let data: Vec<f32> = batch_clouds.iter().flatten().flatten().copied().collect();
     let clouds =
         |dev| Tensor::<3>::from_data(TensorData::new(data.clone(), [batch, points, 3]), dev);
 
     let model = init_backbone(entry, &train_device, 1);
+    let voxels_per_cloud = match model.voxel() {
+        Some(voxel) => {
+            let refs: Vec<&[[f32; 3]]> = batch_clouds.iter().map(Vec::as_slice).collect();
+            Some(quantize(&refs, voxel, &device)?.coords().len() as f64 / batch as f64)
+        }
+        None => None,
+    };
     let eval_model = model.valid();
     let infer = |n: usize| {
         let start = Instant::now();
@@ -115,6 +124,7 @@ pub fn bench(
         batch,
         points,
         infer_clouds_per_s: (batch * iterations) as f64 / infer_s,
+        voxels_per_cloud,
         variant: variant.to_string(),
         train_clouds_per_s: log.clouds_per_second(),
         new_clouds_per_s: log.current_clouds as f64 / log.seconds,
@@ -135,17 +145,7 @@ fn synthetic_set(
         memory_pairs
     };
     let mut rng = stream(7, &[pairs as u64, 2]);
-    let mut cloud = || -> Vec<[f32; 3]> {
-        (0..points)
-            .map(|_| {
-                [
-                    rng.gen_range(-1.0..1.0),
-                    rng.gen_range(-1.0..1.0),
-                    rng.gen_range(-1.0..1.0),
-                ]
-            })
-            .collect()
-    };
+    let mut cloud = || scene(points, &mut rng);
     let part = |n: usize| {
         let positions: Vec<[f64; 2]> = (0..2 * n)
             .map(|i| [(i / 2) as f64 * 1000.0, (i % 2) as f64])
@@ -163,4 +163,32 @@ fn synthetic_set(
             .map(|k| [current + 2 * k, current + 2 * k + 1])
             .collect(),
     }
+}
+
+/// A cloud shaped like a normalised LiDAR scan, so sparse backbones see realistic voxel
+/// neighbourhoods: 40 % of the points on a ground plane, the rest on six random vertical walls.
+pub fn scene(points: usize, rng: &mut impl Rng) -> Vec<[f32; 3]> {
+    let walls: Vec<[f32; 4]> = (0..6)
+        .map(|_| {
+            let angle = rng.gen_range(0.0..std::f32::consts::PI);
+            [
+                angle.cos(),
+                angle.sin(),
+                rng.gen_range(-0.8..0.8),
+                rng.gen_range(0.2..0.9),
+            ]
+        })
+        .collect();
+    (0..points)
+        .map(|i| {
+            let (u, v) = (rng.gen_range(-1.0f32..1.0), rng.gen_range(-1.0f32..1.0));
+            if i % 5 < 2 {
+                return [u, v, -0.3];
+            }
+            // A wall: offset o along its normal (n_x, n_y), half-length h, heights −0.3 … 0.5.
+            let [nx, ny, o, h] = walls[i % walls.len()];
+            let t = u * h;
+            [o * nx - t * ny, o * ny + t * nx, -0.3 + 0.4 * (v + 1.0)]
+        })
+        .collect()
 }

@@ -251,6 +251,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "{} on {}: batch {} × {} points: inference {:.1} clouds/s; {} training {:.1} clouds/s ({:.1} of the new environment); peak RSS {:.0} MB",
                 r.backbone, r.backend, r.batch, r.points, r.infer_clouds_per_s, r.variant, r.train_clouds_per_s, r.new_clouds_per_s, r.peak_rss_mb
             );
+            if let Some(v) = r.voxels_per_cloud {
+                println!(
+                    "{v:.0} voxels per cloud: inference {:.0} voxels/s, training {:.0} voxels/s",
+                    v * r.infer_clouds_per_s,
+                    v * r.train_clouds_per_s
+                );
+            }
             if let Some(path) = json {
                 ccl::fsutil::write_atomic(
                     &path,

@@ -6,7 +6,6 @@ mod common;
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::tensor::{Device, Tensor, TensorData};
 use ccl::backend::BackendKind;
-use ccl::data::environment::{ScanRecord, ScanSet};
 use ccl::data::tuples::Tuples;
 use ccl::learn::config::{Diagonal, Negatives, TrainingConfig};
 use ccl::learn::contrastive::{info_nce, l2_normalize};
@@ -19,7 +18,7 @@ use ccl::learn::strategy::method;
 use ccl::learn::triplet::mask_tensor;
 use ccl::model::backbone;
 use ccl::model::encoder::Encoder;
-use common::{matrix, vector_case};
+use common::{backends, matrix, toy_scans, vector_case};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
@@ -198,39 +197,16 @@ fn values<M: Module>(m: &M) -> HashMap<ParamId, Vec<f32>> {
     v.0
 }
 
+/// `places` places, each scanned twice 2 m apart, 500 m from the next.
+fn toy_set(places: usize) -> TrainingSet {
+    let set = toy_scans(places, 500.0, 512, 1.0, places as u64);
+    let tuples = Tuples::build(&set.positions(), 10.0, 50.0);
+    TrainingSet::single("toy", &set, &tuples)
+}
+
 fn encoder(device: &Device, seed: u64) -> Encoder {
     let b = init_backbone(backbone("pointnetvlad-small").unwrap(), device, seed);
     Encoder::new(b, true, device)
-}
-
-/// Eight places, each scanned twice 2 m apart, 500 m from the next: eight training pairs.
-fn toy_set(places: usize) -> TrainingSet {
-    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(places as u64);
-    let mut set = ScanSet {
-        runs: vec!["r".into()],
-        ..Default::default()
-    };
-    for i in 0..2 * places {
-        set.scans.push(ScanRecord {
-            run: 0,
-            timestamp: i as i64,
-            seconds: i as f64,
-            position: [(i / 2) as f64 * 500.0, (i % 2) as f64 * 2.0],
-        });
-        set.clouds.push(
-            (0..512)
-                .map(|_| {
-                    [
-                        r.gen_range(-1.0..1.0),
-                        r.gen_range(-1.0..1.0),
-                        r.gen_range(-1.0..1.0),
-                    ]
-                })
-                .collect(),
-        );
-    }
-    let tuples = Tuples::build(&set.positions(), 10.0, 50.0);
-    TrainingSet::single("toy", &set, &tuples)
 }
 
 fn config(extra: &str) -> TrainingConfig {
@@ -391,18 +367,6 @@ proptest! {
             }
         }
     }
-}
-
-/// flex and ndarray always; wgpu when it has an adapter, and always in CI.
-fn backends() -> Vec<BackendKind> {
-    let mut out = vec![BackendKind::Flex, BackendKind::Ndarray];
-    let required = std::env::var("CI").is_ok() || std::env::var("CCL_REQUIRE_WGPU").is_ok();
-    match BackendKind::Wgpu.device() {
-        Ok(_) => out.push(BackendKind::Wgpu),
-        Err(e) if required => panic!("wgpu is required here but unavailable: {e}"),
-        Err(e) => eprintln!("skipping wgpu: {e}"),
-    }
-    out
 }
 
 #[test]

@@ -138,6 +138,38 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     let e = run(&other, &only).unwrap_err().to_string();
     assert!(e.contains("--backbone pointnetvlad: not one of"), "{e}");
 
+    // A finished cell is reported from its rows alone (committed results carry no
+    // checkpoints), without training again.
+    let other_cell = tmp
+        .path()
+        .join("other/cells/fine-tuning__pointnetvlad-small__s1");
+    for k in 0..4 {
+        std::fs::remove_file(other_cell.join(format!("step{k}.bpk"))).unwrap();
+    }
+    let (_, reported) = run(&other, &options(tmp.path(), "other")).unwrap();
+    assert_eq!(reported[0].recall_matrix, cell.recall_matrix);
+    assert!(
+        !other_cell.join("step0.bpk").exists(),
+        "the finished cell was trained again"
+    );
+
+    // Adding a backbone extends the folder; --backbone trains only the one asked for, and
+    // the report keeps the finished cells.
+    let extended = tmp.path().join("extended.toml");
+    std::fs::write(
+        &extended,
+        std::fs::read_to_string(&other).unwrap().replace(
+            "backbones = [\"pointnetvlad-small\"]",
+            "backbones = [\"pointnetvlad-small\", \"pointnetvlad\"]",
+        ),
+    )
+    .unwrap();
+    let mut small = options(tmp.path(), "other");
+    small.backbones = vec!["pointnetvlad-small".into()];
+    let (_, extended_cells) = run(&extended, &small).unwrap();
+    assert_eq!(extended_cells.len(), 1);
+    assert_eq!(extended_cells[0].recall_matrix, cell.recall_matrix);
+
     // A changed experiment may not write into the same results.
     let changed = tmp.path().join("changed.toml");
     std::fs::write(

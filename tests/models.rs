@@ -6,7 +6,7 @@ mod common;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use ccl::backend::BackendKind;
-use ccl::data::environment::{ScanRecord, ScanSet};
+use ccl::data::environment::ScanSet;
 use ccl::data::tuples::Tuples;
 use ccl::learn::config::TrainingConfig;
 use ccl::learn::dataset::TrainingSet;
@@ -15,7 +15,7 @@ use ccl::learn::strategy::Strategy;
 use ccl::learn::triplet::batch_hard_triplet;
 use ccl::model::encoder::Encoder;
 use ccl::model::{backbone, checkpoint, head::ProjectionHead, Backbone};
-use common::{matrix, vector_case};
+use common::{backends, matrix, toy_scans, vector_case};
 use rand::{Rng, SeedableRng};
 
 fn flex() -> Device {
@@ -146,36 +146,6 @@ fn checkpoint_round_trip_and_wrong_architecture() {
     );
 }
 
-/// A tiny training set: `places` places in a line, two scans each, random clouds.
-fn toy_set(places: usize) -> (ScanSet, Tuples) {
-    let mut set = ScanSet {
-        runs: vec!["r".into()],
-        ..Default::default()
-    };
-    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-    for i in 0..2 * places as i64 {
-        set.scans.push(ScanRecord {
-            run: 0,
-            timestamp: i,
-            seconds: i as f64,
-            position: [(i / 2) as f64 * 30.0, (i % 2) as f64 * 2.0],
-        });
-        set.clouds.push(
-            (0..1024)
-                .map(|_| {
-                    [
-                        r.gen_range(-1.0..1.0),
-                        r.gen_range(-1.0..1.0),
-                        r.gen_range(-0.2..0.2),
-                    ]
-                })
-                .collect(),
-        );
-    }
-    let tuples = Tuples::build(&set.positions(), 10.0, 50.0);
-    (set, tuples)
-}
-
 /// One fine-tuning step of `model` on `set`.
 fn fine_tune(
     model: Backbone,
@@ -213,19 +183,6 @@ fn same_seed_same_loss_sequence() {
     assert!(a.len() >= 4);
     assert_eq!(a, b);
     assert!(a.iter().all(|l| l.is_finite()));
-}
-
-/// Backends to compare: flex and ndarray always; wgpu when it has an adapter, and always in CI
-/// (where `.ci/run` installs the software Vulkan driver), so a missing driver fails the test.
-fn backends() -> Vec<BackendKind> {
-    let mut out = vec![BackendKind::Flex, BackendKind::Ndarray];
-    let required = std::env::var("CI").is_ok() || std::env::var("CCL_REQUIRE_WGPU").is_ok();
-    match BackendKind::Wgpu.device() {
-        Ok(_) => out.push(BackendKind::Wgpu),
-        Err(e) if required => panic!("wgpu is required here but unavailable: {e}"),
-        Err(e) => eprintln!("skipping wgpu: {e}"),
-    }
-    out
 }
 
 #[test]
@@ -278,4 +235,11 @@ fn unavailable_backends_and_unknown_names_are_clear_errors() {
     let (code, _, stderr) = common::ccl(&["model", "summary", "nope"]);
     assert_eq!(code, 1);
     assert!(stderr.contains("unknown backbone `nope`"), "{stderr}");
+}
+
+/// A tiny training set: `places` places 30 m apart in a line, two scans each, random clouds.
+fn toy_set(places: usize) -> (ScanSet, Tuples) {
+    let set = toy_scans(places, 30.0, 1024, 0.2, 9);
+    let tuples = Tuples::build(&set.positions(), 10.0, 50.0);
+    (set, tuples)
 }

@@ -14,7 +14,7 @@ use ccl::model::sparse::{
     from_coords, quantize, sparse_conv, sparse_conv_transpose, Coord, Gem, SparseTensor,
 };
 use ccl::model::{backbone, checkpoint};
-use common::{matrix, vector_case};
+use common::{backends, matrix, vector_case};
 use rand::{Rng, SeedableRng};
 
 const G: i32 = 6;
@@ -366,13 +366,7 @@ fn sparse_backbones_have_their_published_sizes() {
 
 #[test]
 fn backends_agree_on_a_minkloc3d_forward() {
-    let mut kinds = vec![BackendKind::Flex, BackendKind::Ndarray];
-    let required = std::env::var("CI").is_ok() || std::env::var("CCL_REQUIRE_WGPU").is_ok();
-    match BackendKind::Wgpu.device() {
-        Ok(_) => kinds.push(BackendKind::Wgpu),
-        Err(e) if required => panic!("wgpu is required here but unavailable: {e}"),
-        Err(e) => eprintln!("skipping wgpu: {e}"),
-    }
+    let kinds = backends();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("m.bpk");
     checkpoint::save(

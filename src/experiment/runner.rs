@@ -101,19 +101,18 @@ impl Log {
 
 /// Runs (or resumes) an experiment; returns its output folder and cells.
 pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellResult>)> {
-    let mut exp = Experiment::load(experiment)?;
-    if !opts.backbones.is_empty() {
-        if let Some(b) = opts.backbones.iter().find(|b| !exp.backbones.contains(b)) {
-            return Err(Error::config(
-                experiment,
-                format!(
-                    "--backbone {b}: not one of the experiment's backbones ({})",
-                    exp.backbones.join(", ")
-                ),
-            ));
-        }
-        exp.backbones.retain(|b| opts.backbones.contains(b));
+    let exp = Experiment::load(experiment)?;
+    if let Some(b) = opts.backbones.iter().find(|b| !exp.backbones.contains(b)) {
+        return Err(Error::config(
+            experiment,
+            format!(
+                "--backbone {b}: not one of the experiment's backbones ({})",
+                exp.backbones.join(", ")
+            ),
+        ));
     }
+    // Backbones left out by --backbone are not trained; their finished cells still count.
+    let selected = |b: &str| opts.backbones.is_empty() || opts.backbones.iter().any(|s| s == b);
     let protocol_path = resolve_protocol(&exp, opts)?;
     let protocol = Protocol::load(&protocol_path)?;
     let out = opts
@@ -125,16 +124,15 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
     let config_path = out.join("config.toml");
     if config_path.is_file() {
         let previous = std::fs::read_to_string(&config_path).at(&config_path)?;
-        if previous != resolved {
+        if !same_settings(&previous, &resolved) {
             return Err(Error::config(
                 &config_path,
                 "the experiment, its benchmark or the backend changed since these results were made; \
                  use another --out or remove the folder to start over",
             ));
         }
-    } else {
-        write_atomic(&config_path, resolved.as_bytes())?;
     }
+    write_atomic(&config_path, resolved.as_bytes())?;
     let log = Log(out.join("log.txt"));
     let device = opts.backend.device()?;
     let train_device = device.clone().autodiff();
@@ -189,17 +187,34 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         opts.backend,
                     ),
                 };
-                cells.push(run_cell(&ctx)?);
-                write_reports(&out, &exp, &cells)?;
+                if selected(name) {
+                    cells.push(run_cell(&ctx)?);
+                    write_reports(&out, &exp, &cells)?;
+                } else if let Some(cell) = finished_cell(&ctx) {
+                    cells.push(cell);
+                }
             }
         }
     }
+    write_reports(&out, &exp, &cells)?;
     log.line(&format!(
         "finished in {:.1} s; results in {}",
         start.elapsed().as_secs_f64(),
         out.display()
     ));
     Ok((out, cells))
+}
+
+/// Whether two resolved configurations agree on everything but their backbones and seeds:
+/// adding a backbone or a seed extends a results folder (every cell checks its own settings).
+fn same_settings(previous: &str, resolved: &str) -> bool {
+    let settings = |text: &str| {
+        let mut table: toml::Table = toml::from_str(text).ok()?;
+        table.remove("backbones");
+        table.remove("seeds");
+        Some(table)
+    };
+    settings(previous).is_some_and(|p| Some(p) == settings(resolved))
 }
 
 fn resolved_config(exp: &Experiment, protocol: &Path, backend: BackendKind) -> String {
@@ -265,9 +280,13 @@ fn cell_fingerprint(
     .expect("fingerprint serialises")
 }
 
-/// Finished steps in a cell folder.
-fn finished_steps(dir: &Path) -> usize {
-    (0..)
+/// Finished steps in a cell folder of `total` steps: all of them when every row exists
+/// (a finished cell needs no checkpoints), otherwise those with both row and checkpoint.
+fn finished_steps(dir: &Path, total: usize) -> usize {
+    if (0..total).all(|k| step_files(dir, k).row.is_file()) {
+        return total;
+    }
+    (0..total)
         .take_while(|&k| {
             let f = step_files(dir, k);
             f.checkpoint.is_file() && f.row.is_file()
@@ -277,9 +296,9 @@ fn finished_steps(dir: &Path) -> usize {
 
 /// A cell of a sibling results folder (same parent) with the same fingerprint and more
 /// finished steps than `c`'s, if any.
-fn reusable_cell(c: &CellContext) -> Option<PathBuf> {
+fn reusable_cell(c: &CellContext, total: usize) -> Option<PathBuf> {
     let results_root = c.dir.parent()?.parent()?.parent()?;
-    let own = finished_steps(&c.dir);
+    let own = finished_steps(&c.dir, total);
     let mut best: Option<(usize, PathBuf)> = None;
     for experiment in std::fs::read_dir(results_root).ok()?.flatten() {
         let Ok(cells) = std::fs::read_dir(experiment.path().join("cells")) else {
@@ -292,7 +311,7 @@ fn reusable_cell(c: &CellContext) -> Option<PathBuf> {
             }
             let same =
                 std::fs::read_to_string(dir.join("cell.toml")).is_ok_and(|f| f == c.fingerprint);
-            let steps = finished_steps(&dir);
+            let steps = finished_steps(&dir, total);
             if same && steps > own && best.as_ref().is_none_or(|(b, _)| steps > *b) {
                 best = Some((steps, dir));
             }
@@ -350,6 +369,29 @@ fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
     Ok(Encoder { backbone, head })
 }
 
+/// The steps of a cell: the protocol's environments, or one joint step.
+fn cell_steps(c: &CellContext) -> Vec<String> {
+    if c.variant.strategy().joint {
+        vec!["joint".into()]
+    } else {
+        c.envs.iter().map(|e| e.spec.name.clone()).collect()
+    }
+}
+
+/// A cell's result if it is finished with the current settings, without training.
+fn finished_cell(c: &CellContext) -> Option<CellResult> {
+    let steps = cell_steps(c);
+    let same = std::fs::read_to_string(c.dir.join("cell.toml")).is_ok_and(|f| f == c.fingerprint);
+    if !same || finished_steps(&c.dir, steps.len()) < steps.len() {
+        return None;
+    }
+    let records = (0..steps.len())
+        .map(|k| read_record(&step_files(&c.dir, k).row))
+        .collect::<Result<Vec<_>>>()
+        .ok()?;
+    Some(cell_result(c, steps, &records))
+}
+
 fn run_cell(c: &CellContext) -> Result<CellResult> {
     let entry = backbone(c.backbone)?;
     let strategy = c.variant.strategy();
@@ -365,7 +407,8 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         Ok(_) => {}
         Err(_) => write_atomic(&fingerprint_path, c.fingerprint.as_bytes())?,
     }
-    if let Some(from) = reusable_cell(c) {
+    let steps = cell_steps(c);
+    if let Some(from) = reusable_cell(c, steps.len()) {
         c.log.line(&format!(
             "{} / {} / seed {}: same settings as {}; copying its finished steps",
             c.variant.name,
@@ -375,18 +418,11 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         ));
         copy_cell(&from, &c.dir)?;
     }
-    let steps: Vec<String> = if strategy.joint {
-        vec!["joint".into()]
-    } else {
-        c.envs.iter().map(|e| e.spec.name.clone()).collect()
-    };
-    let mut records = vec![];
-    while records.len() < steps.len() {
-        let files = step_files(&c.dir, records.len());
-        if !(files.checkpoint.is_file() && files.row.is_file()) {
-            break;
-        }
-        records.push(read_record(&files.row)?);
+    let mut records = (0..finished_steps(&c.dir, steps.len()))
+        .map(|k| read_record(&step_files(&c.dir, k).row))
+        .collect::<Result<Vec<_>>>()?;
+    if records.len() == steps.len() {
+        return Ok(cell_result(c, steps, &records));
     }
     let label = format!("{} / {} / seed {}", c.variant.name, c.backbone, c.seed);
     let (student, mut memory) = match records.len() {
@@ -469,8 +505,12 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         ));
         records.push(record);
     }
+    Ok(cell_result(c, steps, &records))
+}
+
+fn cell_result(c: &CellContext, steps: Vec<String>, records: &[StepRecord]) -> CellResult {
     let matrix: Vec<Vec<f64>> = records.iter().map(|r| r.recall_at_1.clone()).collect();
-    Ok(CellResult {
+    CellResult {
         variant: c.variant.name.clone(),
         backbone: c.backbone.to_string(),
         seed: c.seed,
@@ -485,5 +525,5 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         recall_matrix: matrix,
         memory: records.iter().map(|r| r.memory.clone()).collect(),
         train_seconds: records.iter().map(|r| r.train_seconds).sum(),
-    })
+    }
 }

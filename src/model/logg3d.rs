@@ -7,11 +7,11 @@
 //! stem (two 3³ convs) → four down stages [2³ stride-2 conv → two residual blocks] →
 //! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
 
-use super::minkloc3d::{norm, voxelize};
+use super::minkloc3d::voxelize;
+use super::sparse::block::{norm, ResidualBlock};
 use super::sparse::{max_per_cloud, SparseConv3d, SparseConvTranspose3d, SparseTensor};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 /// Convolution (or transposed convolution) → BatchNorm → ReLU.
@@ -46,43 +46,6 @@ impl ConvBlock {
             (None, None) => unreachable!("a block has a convolution"),
         };
         norm(&self.bn, y, true)
-    }
-}
-
-/// Two 3³ convolutions with BatchNorm and a residual (1×1 convolution when widths differ).
-#[derive(Module, Debug)]
-pub struct ResidualBlock {
-    conv1: SparseConv3d,
-    bn1: BatchNorm,
-    conv2: SparseConv3d,
-    bn2: BatchNorm,
-    shortcut: Option<(SparseConv3d, BatchNorm)>,
-}
-
-impl ResidualBlock {
-    fn new(input: usize, output: usize, device: &Device) -> Self {
-        ResidualBlock {
-            conv1: SparseConv3d::new(input, output, 3, 1, device),
-            bn1: BatchNormConfig::new(output).init(device),
-            conv2: SparseConv3d::new(output, output, 3, 1, device),
-            bn2: BatchNormConfig::new(output).init(device),
-            shortcut: (input != output).then(|| {
-                (
-                    SparseConv3d::new(input, output, 1, 1, device),
-                    BatchNormConfig::new(output).init(device),
-                )
-            }),
-        }
-    }
-
-    fn forward(&self, x: &SparseTensor) -> SparseTensor {
-        let h = norm(&self.bn1, self.conv1.forward(x), true);
-        let h = norm(&self.bn2, self.conv2.forward(&h), false);
-        let skip = match &self.shortcut {
-            Some((conv, bn)) => norm(bn, conv.forward(x), false).features,
-            None => x.features.clone(),
-        };
-        h.map_features(|f| relu(f + skip))
     }
 }
 

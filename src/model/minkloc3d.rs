@@ -5,62 +5,12 @@
 //! BasicBlock] (widths 32, 64, 64; strides 2, 4, 8) → 1×1 conv to 256 at stride 8 →
 //! 2³ transposed conv to stride 4 + 1×1 conv of the stride-4 features → GeM → 256-d.
 
+use super::sparse::block::{norm, ResidualBlock};
 use super::sparse::tensor::MAX_VOXEL;
 use super::sparse::{quantize, Gem, SparseConv3d, SparseConvTranspose3d, SparseTensor};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
-
-/// BatchNorm over the rows of a sparse tensor, then optionally ReLU.
-pub fn norm(bn: &BatchNorm, x: SparseTensor, activate: bool) -> SparseTensor {
-    x.map_features(|f| {
-        let f = bn.forward(f);
-        if activate {
-            relu(f)
-        } else {
-            f
-        }
-    })
-}
-
-/// Two 3³ convolutions with BatchNorm and a residual connection (a 1×1 convolution with
-/// BatchNorm when the width changes).
-#[derive(Module, Debug)]
-pub struct BasicBlock {
-    conv1: SparseConv3d,
-    bn1: BatchNorm,
-    conv2: SparseConv3d,
-    bn2: BatchNorm,
-    shortcut: Option<(SparseConv3d, BatchNorm)>,
-}
-
-impl BasicBlock {
-    pub fn new(input: usize, output: usize, device: &Device) -> BasicBlock {
-        BasicBlock {
-            conv1: SparseConv3d::new(input, output, 3, 1, device),
-            bn1: BatchNormConfig::new(output).init(device),
-            conv2: SparseConv3d::new(output, output, 3, 1, device),
-            bn2: BatchNormConfig::new(output).init(device),
-            shortcut: (input != output).then(|| {
-                (
-                    SparseConv3d::new(input, output, 1, 1, device),
-                    BatchNormConfig::new(output).init(device),
-                )
-            }),
-        }
-    }
-
-    pub fn forward(&self, x: &SparseTensor) -> SparseTensor {
-        let h = norm(&self.bn1, self.conv1.forward(x), true);
-        let h = norm(&self.bn2, self.conv2.forward(&h), false);
-        let skip = match &self.shortcut {
-            Some((conv, bn)) => norm(bn, conv.forward(x), false).features,
-            None => x.features.clone(),
-        };
-        h.map_features(|f| relu(f + skip))
-    }
-}
 
 #[derive(Module, Debug)]
 pub struct MinkLoc3d {
@@ -68,7 +18,7 @@ pub struct MinkLoc3d {
     bn0: BatchNorm,
     down: Vec<SparseConv3d>,
     down_bn: Vec<BatchNorm>,
-    blocks: Vec<BasicBlock>,
+    blocks: Vec<ResidualBlock>,
     top: SparseConv3d,
     up: SparseConvTranspose3d,
     lateral: SparseConv3d,
@@ -97,6 +47,16 @@ impl MinkLoc3dConfig {
         }
     }
 
+    /// The demo-size configuration: clouds of 1024 points in voxels of 0.02, so a voxel holds
+    /// about as many points as the published 4096 points in voxels of 0.01 (points lie on
+    /// surfaces: a quarter of the points, four times the voxel face).
+    pub fn demo() -> MinkLoc3dConfig {
+        MinkLoc3dConfig {
+            voxel: 0.02,
+            ..MinkLoc3dConfig::paper()
+        }
+    }
+
     pub fn init(&self, device: &Device) -> MinkLoc3d {
         let p = &self.planes;
         let mut width = p[0];
@@ -104,7 +64,7 @@ impl MinkLoc3dConfig {
         for &plane in p {
             down.push(SparseConv3d::new(width, width, 2, 2, device));
             down_bn.push(BatchNormConfig::new(width).init(device));
-            blocks.push(BasicBlock::new(width, plane, device));
+            blocks.push(ResidualBlock::new(width, plane, device));
             width = plane;
         }
         let f = self.features;

@@ -23,8 +23,10 @@ use burn::tensor::{Device, Tensor};
 /// Declares the [`Backbone`] enum and its dispatch from `Variant(Type)` pairs.
 macro_rules! backbones {
     ($($variant:ident($ty:ty)),* $(,)?) => {
-        /// Any registered backbone.
+        /// Any registered backbone. One is held per model, so the size of the largest
+        /// variant does not matter.
         #[derive(Module, Debug)]
+        #[allow(clippy::large_enum_variant)]
         pub enum Backbone {
             $($variant($ty)),*
         }
@@ -88,6 +90,12 @@ pub const REGISTRY: &[BackboneEntry] = &[
         description: "MinkLoc3D as published: voxels of 0.01, conv0 5³, widths 32-64-64, one top-down step, GeM",
         points: 4096,
         build: |d| Backbone::MinkLoc3d(minkloc3d::MinkLoc3dConfig::paper().init(d)),
+    },
+    BackboneEntry {
+        name: "minkloc3d-small",
+        description: "demo-size MinkLoc3D: 1024 points in voxels of 0.02 (the published density per voxel), the same network",
+        points: 1024,
+        build: |d| Backbone::MinkLoc3d(minkloc3d::MinkLoc3dConfig::demo().init(d)),
     },
     BackboneEntry {
         name: "logg3d",

@@ -74,3 +74,55 @@ pub fn ccl(args: &[&str]) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
 }
+
+/// Backends to compare: flex and ndarray always; wgpu when it has an adapter, and always in CI
+/// (where `.ci/run` installs the software Vulkan driver), so a missing driver fails the test.
+pub fn backends() -> Vec<ccl::backend::BackendKind> {
+    use ccl::backend::BackendKind;
+    let mut out = vec![BackendKind::Flex, BackendKind::Ndarray];
+    let required = std::env::var("CI").is_ok() || std::env::var("CCL_REQUIRE_WGPU").is_ok();
+    match BackendKind::Wgpu.device() {
+        Ok(_) => out.push(BackendKind::Wgpu),
+        Err(e) if required => panic!("wgpu is required here but unavailable: {e}"),
+        Err(e) => eprintln!("skipping wgpu: {e}"),
+    }
+    out
+}
+
+/// A tiny scan set: `places` places `spacing` m apart in a line, each scanned twice 2 m apart,
+/// random clouds of `points` points with heights in ±`height`.
+pub fn toy_scans(
+    places: usize,
+    spacing: f64,
+    points: usize,
+    height: f32,
+    seed: u64,
+) -> ccl::data::environment::ScanSet {
+    use ccl::data::environment::{ScanRecord, ScanSet};
+    use rand::{Rng, SeedableRng};
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut set = ScanSet {
+        runs: vec!["r".into()],
+        ..Default::default()
+    };
+    for i in 0..2 * places {
+        set.scans.push(ScanRecord {
+            run: 0,
+            timestamp: i as i64,
+            seconds: i as f64,
+            position: [(i / 2) as f64 * spacing, (i % 2) as f64 * 2.0],
+        });
+        set.clouds.push(
+            (0..points)
+                .map(|_| {
+                    [
+                        r.gen_range(-1.0..1.0),
+                        r.gen_range(-1.0..1.0),
+                        r.gen_range(-height..height),
+                    ]
+                })
+                .collect(),
+        );
+    }
+    set
+}

@@ -18,14 +18,16 @@ pub type Coord = [i32; 4];
 /// pack into 16 bits per axis.
 pub const MAX_VOXEL: i32 = 16_000;
 
-/// A hasher for packed coordinate keys (FxHash's multiply-rotate): the keys are already
-/// well-spread integers, and SipHash would cost more than the lookups themselves.
+/// A hasher for packed coordinate keys: FxHash's multiply-rotate, then a xor-shift finaliser.
+/// SipHash would cost more than the lookups themselves; plain Fx would leave the low bits,
+/// which pick the bucket, depending on the z coordinate alone.
 #[derive(Default)]
 pub struct KeyHasher(u64);
 
 impl Hasher for KeyHasher {
     fn finish(&self) -> u64 {
-        self.0
+        let h = self.0;
+        (h ^ (h >> 29) ^ (h >> 47)).wrapping_mul(0x94_d0_49_bb_13_31_11_eb)
     }
 
     fn write(&mut self, bytes: &[u8]) {
@@ -182,7 +184,7 @@ impl SparseTensor {
 /// (first occurrence order, clouds in batch order), feature 1. Clouds may hold different
 /// numbers of points; an empty cloud, or a point beyond ±`MAX_VOXEL`·`voxel`, is an error.
 pub fn quantize(clouds: &[&[[f32; 3]]], voxel: f32, device: &Device) -> Result<SparseTensor> {
-    if !(voxel > 0.0 && voxel.is_finite()) {
+    if voxel.is_nan() || voxel <= 0.0 || voxel.is_infinite() {
         return Err(Error::Invalid(format!(
             "voxel size {voxel} must be positive"
         )));
@@ -197,7 +199,7 @@ pub fn quantize(clouds: &[&[[f32; 3]]], voxel: f32, device: &Device) -> Result<S
             let mut c = [b as i32, 0, 0, 0];
             for a in 0..3 {
                 let q = (p[a] / voxel).floor();
-                if !(q.abs() <= MAX_VOXEL as f32) {
+                if q.is_nan() || q.abs() > MAX_VOXEL as f32 {
                     return Err(Error::Invalid(format!(
                         "cloud {b}: point {p:?} lies outside the quantisation range ±{} (voxel {voxel}); \
                          clouds must be normalised",

@@ -1,0 +1,141 @@
+//! Where a MinkLoc3D forward pass spends its time: quantisation, kernel maps, and the gather,
+//! matmul and index-add of every sparse convolution, timed separately on a batch of
+//! LiDAR-like clouds (the bench's scenes).
+//!
+//! `cargo run --release --example sparse_timing -- [flex|ndarray|wgpu] [batch] [points]`
+
+use burn::module::Module;
+use burn::tensor::{Device, Distribution, IndexingUpdateOp, Tensor, TensorData};
+use ccl::backend::BackendKind;
+use ccl::model::sparse::kernel_map::MapKind;
+use ccl::model::sparse::quantize;
+use ccl::sim::rng::stream;
+use std::time::Instant;
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+fn millis(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1000.0
+}
+
+fn sync(device: &Device, t: Tensor<2>) {
+    let _ = t.into_data();
+    let _ = device.sync();
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let kind = match args.get(1).map(String::as_str) {
+        Some("ndarray") => BackendKind::Ndarray,
+        Some("wgpu") => BackendKind::Wgpu,
+        _ => BackendKind::Flex,
+    };
+    let batch: usize = args.get(2).and_then(|v| v.parse().ok()).unwrap_or(8);
+    let points: usize = args.get(3).and_then(|v| v.parse().ok()).unwrap_or(4096);
+    let device = kind.device().unwrap();
+    let mut rng = stream(7, &[1]);
+    let clouds: Vec<Vec<[f32; 3]>> = (0..batch)
+        .map(|_| ccl::bench::scene(points, &mut rng))
+        .collect();
+    let refs: Vec<&[[f32; 3]]> = clouds.iter().map(Vec::as_slice).collect();
+
+    let start = Instant::now();
+    let x = quantize(&refs, 0.01, &device).unwrap();
+    println!(
+        "quantise {batch} × {points} points: {:.1} ms, {} voxels",
+        millis(start),
+        x.coords().len()
+    );
+
+    // MinkLoc3D's convolutions: (input stride, kernel, kind, C_in, C_out).
+    let layers = [
+        (1, 5, MapKind::Same, 1, 32),
+        (1, 2, MapKind::Down, 32, 32),
+        (2, 3, MapKind::Same, 32, 32),
+        (2, 3, MapKind::Same, 32, 32),
+        (2, 2, MapKind::Down, 32, 32),
+        (4, 3, MapKind::Same, 32, 64),
+        (4, 3, MapKind::Same, 64, 64),
+        (4, 2, MapKind::Down, 64, 64),
+        (8, 3, MapKind::Same, 64, 64),
+        (8, 3, MapKind::Same, 64, 64),
+        (8, 2, MapKind::Up, 256, 256),
+    ];
+    let start = Instant::now();
+    let maps: Vec<_> = layers
+        .iter()
+        .map(|&(s, k, kind, _, _)| x.context.map(s, k, kind))
+        .collect();
+    println!("kernel maps (all levels): {:.1} ms", millis(start));
+
+    let (mut gather, mut matmul, mut scatter) = (0.0, 0.0, 0.0);
+    for (&(s, k, _, cin, cout), map) in layers.iter().zip(&maps) {
+        let features =
+            Tensor::<2>::random([map.in_len, cin], Distribution::Normal(0.0, 1.0), &device);
+        let weight = Tensor::<3>::random(
+            [k * k * k, cin, cout],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        sync(&device, features.clone());
+        // One warm-up, then the mean of three timed repetitions of each phase.
+        let (mut g, mut m, mut a) = (0.0, 0.0, 0.0);
+        for rep in 0..4 {
+            let t = Instant::now();
+            let gathered = features.clone().select(0, map.input.clone());
+            sync(&device, gathered.clone());
+            let g1 = millis(t);
+            let t = Instant::now();
+            let mut products = vec![];
+            let mut first = 0;
+            for &(o, n) in &map.offsets {
+                let w = weight
+                    .clone()
+                    .slice([o..o + 1, 0..cin, 0..cout])
+                    .reshape([cin, cout]);
+                products.push(gathered.clone().slice([first..first + n, 0..cin]).matmul(w));
+                first += n;
+            }
+            let products = Tensor::cat(products, 0);
+            sync(&device, products.clone());
+            let m1 = millis(t);
+            let t = Instant::now();
+            let out = Tensor::<2>::zeros([map.out_len, cout], &device).select_assign(
+                0,
+                map.output.clone(),
+                products,
+                IndexingUpdateOp::Add,
+            );
+            sync(&device, out);
+            let a1 = millis(t);
+            if rep > 0 {
+                g += g1 / 3.0;
+                m += m1 / 3.0;
+                a += a1 / 3.0;
+            }
+        }
+        println!(
+            "stride {s} kernel {k} {cin:>3}→{cout:<3}: {:>7} → {:>7} rows, {:>8} pairs: gather {g:6.1} ms, matmuls {m:6.1} ms, index-add {a:6.1} ms",
+            map.in_len,
+            map.out_len,
+            map.pairs()
+        );
+        gather += g;
+        matmul += m;
+        scatter += a;
+    }
+    println!("total: gather {gather:.1} ms, matmuls {matmul:.1} ms, index-add {scatter:.1} ms");
+
+    let model = (ccl::model::backbone("minkloc3d").unwrap().build)(&device).valid();
+    let data: Vec<f32> = clouds.iter().flatten().flatten().copied().collect();
+    let input =
+        || Tensor::<3>::from_data(TensorData::new(data.clone(), [batch, points, 3]), &device);
+    sync(&device, model.forward(input()));
+    let t = Instant::now();
+    sync(&device, model.forward(input()));
+    println!(
+        "whole MinkLoc3D forward (maps included): {:.1} ms",
+        millis(t)
+    );
+}
