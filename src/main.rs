@@ -53,6 +53,9 @@ enum Command {
         /// Run only this backbone of the experiment (repeatable).
         #[arg(long = "backbone")]
         backbones: Vec<String>,
+        /// Run only this seed of the experiment (repeatable).
+        #[arg(long = "seed")]
+        seeds: Vec<u64>,
     },
     /// Inspect the registered backbones.
     Model {
@@ -200,9 +203,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             backend,
             out,
             backbones,
+            seeds,
         } => {
             let opts = RunOptions {
                 backbones,
+                seeds,
                 preset,
                 backend: BackendKind::resolve(backend)?,
                 out,

@@ -15,6 +15,7 @@ fn options(tmp: &Path, out: &str) -> RunOptions {
         data_root: tmp.join("data"),
         progress: false,
         backbones: vec![],
+        seeds: vec![],
     }
 }
 
@@ -137,6 +138,10 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     only.backbones = vec!["pointnetvlad".into()];
     let e = run(&other, &only).unwrap_err().to_string();
     assert!(e.contains("--backbone pointnetvlad: not one of"), "{e}");
+    let mut seed = options(tmp.path(), "other");
+    seed.seeds = vec![7];
+    let e = run(&other, &seed).unwrap_err().to_string();
+    assert!(e.contains("--seed 7: not one of"), "{e}");
 
     // A finished cell is reported from its rows alone (committed results carry no
     // checkpoints), without training again.

@@ -42,6 +42,8 @@ pub struct RunOptions {
     pub progress: bool,
     /// Run only these of the experiment's backbones (all when empty).
     pub backbones: Vec<String>,
+    /// Run only these of the experiment's seeds (all when empty).
+    pub seeds: Vec<u64>,
 }
 
 /// The recall row written after each finished step of a cell.
@@ -111,8 +113,17 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
             ),
         ));
     }
-    // Backbones left out by --backbone are not trained; their finished cells still count.
-    let selected = |b: &str| opts.backbones.is_empty() || opts.backbones.iter().any(|s| s == b);
+    if let Some(s) = opts.seeds.iter().find(|s| !exp.seeds.contains(s)) {
+        return Err(Error::config(
+            experiment,
+            format!("--seed {s}: not one of the experiment's seeds ({:?})", exp.seeds),
+        ));
+    }
+    // Cells left out by --backbone / --seed are not trained; their finished cells still count.
+    let selected = |b: &str, seed: u64| {
+        (opts.backbones.is_empty() || opts.backbones.iter().any(|s| s == b))
+            && (opts.seeds.is_empty() || opts.seeds.contains(&seed))
+    };
     let protocol_path = resolve_protocol(&exp, opts)?;
     let protocol = Protocol::load(&protocol_path)?;
     let out = opts
@@ -187,7 +198,7 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         opts.backend,
                     ),
                 };
-                if selected(name) {
+                if selected(name, seed) {
                     cells.push(run_cell(&ctx)?);
                     write_reports(&out, &exp, &cells)?;
                 } else if let Some(cell) = finished_cell(&ctx) {
@@ -267,7 +278,14 @@ fn cell_fingerprint(
     let mut anonymous = variant.clone();
     anonymous.name = String::new();
     anonymous.description = String::new();
+    // Relative to the working directory where it lies below it, so a clone elsewhere
+    // recognises the committed cells.
     let protocol = std::fs::canonicalize(protocol).unwrap_or_else(|_| protocol.to_path_buf());
+    let protocol = std::env::current_dir()
+        .and_then(std::fs::canonicalize)
+        .ok()
+        .and_then(|cwd| protocol.strip_prefix(cwd).ok().map(Path::to_path_buf))
+        .unwrap_or(protocol);
     toml::to_string_pretty(&Fingerprint {
         protocol: &protocol,
         backend: backend.name(),
