@@ -260,3 +260,24 @@ fn unsupported_variants_and_bad_keys_are_refused() {
         "{stderr}"
     );
 }
+
+#[test]
+fn every_shipped_experiment_file_is_valid() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut names = vec![];
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let e = ccl::experiment::config::Experiment::load(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            names.push(e.name);
+        }
+    }
+    names.sort();
+    assert!(
+        ["ablation", "methods", "smoke"]
+            .iter()
+            .all(|n| names.iter().any(|m| m == n)),
+        "{names:?}"
+    );
+}

@@ -116,7 +116,10 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
     if let Some(s) = opts.seeds.iter().find(|s| !exp.seeds.contains(s)) {
         return Err(Error::config(
             experiment,
-            format!("--seed {s}: not one of the experiment's seeds ({:?})", exp.seeds),
+            format!(
+                "--seed {s}: not one of the experiment's seeds ({:?})",
+                exp.seeds
+            ),
         ));
     }
     // Cells left out by --backbone / --seed are not trained; their finished cells still count.
