@@ -330,8 +330,7 @@ fn reusable_cell(c: &CellContext, total: usize) -> Option<PathBuf> {
             if dir == c.dir {
                 continue;
             }
-            let same =
-                std::fs::read_to_string(dir.join("cell.toml")).is_ok_and(|f| f == c.fingerprint);
+            let same = has_fingerprint(&dir, &c.fingerprint);
             let steps = finished_steps(&dir, total);
             if same && steps > own && best.as_ref().is_none_or(|(b, _)| steps > *b) {
                 best = Some((steps, dir));
@@ -402,15 +401,23 @@ fn cell_steps(c: &CellContext) -> Vec<String> {
 /// A cell's result if it is finished with the current settings, without training.
 fn finished_cell(c: &CellContext) -> Option<CellResult> {
     let steps = cell_steps(c);
-    let same = std::fs::read_to_string(c.dir.join("cell.toml")).is_ok_and(|f| f == c.fingerprint);
-    if !same || finished_steps(&c.dir, steps.len()) < steps.len() {
+    if !has_fingerprint(&c.dir, &c.fingerprint) {
         return None;
     }
-    let records = (0..steps.len())
-        .map(|k| read_record(&step_files(&c.dir, k).row))
-        .collect::<Result<Vec<_>>>()
-        .ok()?;
-    Some(cell_result(c, steps, &records))
+    let records = finished_records(&c.dir, steps.len()).ok()?;
+    (records.len() == steps.len()).then(|| cell_result(c, steps, &records))
+}
+
+/// Whether the cell folder `dir` was computed with the settings `fingerprint`.
+fn has_fingerprint(dir: &Path, fingerprint: &str) -> bool {
+    std::fs::read_to_string(dir.join("cell.toml")).is_ok_and(|f| f == fingerprint)
+}
+
+/// The recall rows of the finished steps of a cell folder of `total` steps.
+fn finished_records(dir: &Path, total: usize) -> Result<Vec<StepRecord>> {
+    (0..finished_steps(dir, total))
+        .map(|k| read_record(&step_files(dir, k).row))
+        .collect()
 }
 
 fn run_cell(c: &CellContext) -> Result<CellResult> {
@@ -439,9 +446,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         ));
         copy_cell(&from, &c.dir)?;
     }
-    let mut records = (0..finished_steps(&c.dir, steps.len()))
-        .map(|k| read_record(&step_files(&c.dir, k).row))
-        .collect::<Result<Vec<_>>>()?;
+    let mut records = finished_records(&c.dir, steps.len())?;
     if records.len() == steps.len() {
         return Ok(cell_result(c, steps, &records));
     }

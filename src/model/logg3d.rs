@@ -7,9 +7,8 @@
 //! stem (two 3³ convs) → four down stages [2³ stride-2 conv → two residual blocks] →
 //! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
 
-use super::minkloc3d::voxelize;
 use super::sparse::block::{norm, ResidualBlock};
-use super::sparse::{max_per_cloud, SparseConv3d, SparseConvTranspose3d, SparseTensor};
+use super::sparse::{max_per_cloud, voxelize, SparseConv3d, SparseConvTranspose3d, SparseTensor};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};

@@ -6,8 +6,7 @@
 //! 2³ transposed conv to stride 4 + 1×1 conv of the stride-4 features → GeM → 256-d.
 
 use super::sparse::block::{norm, ResidualBlock};
-use super::sparse::tensor::MAX_VOXEL;
-use super::sparse::{quantize, Gem, SparseConv3d, SparseConvTranspose3d, SparseTensor};
+use super::sparse::{voxelize, Gem, SparseConv3d, SparseConvTranspose3d};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};
@@ -99,33 +98,4 @@ impl MinkLoc3d {
         let fused = up.map_features(|f| f + lateral.features);
         self.pool.forward(&fused) // [B, 256]
     }
-}
-
-/// Host-side quantisation of a batch of clouds [B, N, 3] into a sparse tensor on their device.
-/// The loaders normalise clouds into [−1, 1]³, far inside the quantisation range; a point that
-/// is not (a non-finite or far-away coordinate) is clamped onto the range's boundary (NaN onto
-/// 0) rather than failing a forward pass. Use [`quantize`] directly for checked input.
-pub fn voxelize(clouds: Tensor<3>, voxel: f32) -> SparseTensor {
-    let [b, n, _] = clouds.dims();
-    assert!(n > 0, "a batch of clouds with no points");
-    let device = clouds.device();
-    let limit = MAX_VOXEL as f32 * voxel;
-    let flat: Vec<f32> = clouds
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("float clouds");
-    let fix = |v: f32| {
-        if v.is_nan() {
-            0.0
-        } else {
-            v.clamp(-limit, limit)
-        }
-    };
-    let points: Vec<[f32; 3]> = flat
-        .chunks(3)
-        .map(|p| [fix(p[0]), fix(p[1]), fix(p[2])])
-        .collect();
-    let per_cloud: Vec<&[[f32; 3]]> = (0..b).map(|i| &points[i * n..(i + 1) * n]).collect();
-    quantize(&per_cloud, voxel, &device).expect("clamped, non-empty clouds quantise")
 }
