@@ -1,14 +1,14 @@
-//! Where a MinkLoc3D forward pass spends its time: quantisation, kernel maps, and the gather,
-//! matmul and index-add of every sparse convolution, timed separately on a batch of
-//! LiDAR-like clouds (the bench's scenes).
+//! Where a MinkLoc3D pass spends its time: quantisation, kernel maps, and the forward and
+//! backward of every sparse convolution, timed separately on a batch of LiDAR-like clouds
+//! (the bench's scenes).
 //!
 //! `cargo run --release --example sparse_timing -- [flex|ndarray|wgpu] [batch] [points]`
 
 use burn::module::Module;
-use burn::tensor::{Device, Distribution, IndexingUpdateOp, Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use ccl::backend::BackendKind;
 use ccl::model::sparse::kernel_map::MapKind;
-use ccl::model::sparse::quantize;
+use ccl::model::sparse::{quantize, sparse_conv, sparse_conv_transpose, SparseTensor};
 use ccl::sim::rng::stream;
 use std::time::Instant;
 
@@ -40,8 +40,9 @@ fn main() {
         .collect();
     let refs: Vec<&[[f32; 3]]> = clouds.iter().map(Vec::as_slice).collect();
 
+    let train = device.clone().autodiff();
     let start = Instant::now();
-    let x = quantize(&refs, 0.01, &device).unwrap();
+    let x = quantize(&refs, 0.01, &train).unwrap();
     println!(
         "quantise {batch} × {points} points: {:.1} ms, {} voxels",
         millis(start),
@@ -69,63 +70,53 @@ fn main() {
         .collect();
     println!("kernel maps (all levels): {:.1} ms", millis(start));
 
-    let (mut gather, mut matmul, mut scatter) = (0.0, 0.0, 0.0);
-    for (&(s, k, _, cin, cout), map) in layers.iter().zip(&maps) {
+    let (mut forward, mut backward) = (0.0, 0.0);
+    for (&(s, k, kind, cin, cout), map) in layers.iter().zip(&maps) {
         let features =
-            Tensor::<2>::random([map.in_len, cin], Distribution::Normal(0.0, 1.0), &device);
+            Tensor::<2>::random([map.in_len, cin], Distribution::Normal(0.0, 1.0), &train);
         let weight = Tensor::<3>::random(
             [k * k * k, cin, cout],
             Distribution::Normal(0.0, 1.0),
-            &device,
-        );
-        sync(&device, features.clone());
-        // One warm-up, then the mean of three timed repetitions of each phase.
-        let (mut g, mut m, mut a) = (0.0, 0.0, 0.0);
+            &train,
+        )
+        .require_grad();
+        let input = SparseTensor {
+            features,
+            stride: s,
+            context: x.context.clone(),
+        };
+        let layer = || match kind {
+            MapKind::Up => sparse_conv_transpose(&input, weight.clone(), k),
+            MapKind::Same => sparse_conv(&input, weight.clone(), k, 1),
+            MapKind::Down => sparse_conv(&input, weight.clone(), k, 2),
+        };
+        // One warm-up, then the mean of three timed repetitions.
+        let (mut f, mut b) = (0.0, 0.0);
         for rep in 0..4 {
             let t = Instant::now();
-            let gathered = features.clone().select(0, map.input.clone());
-            sync(&device, gathered.clone());
-            let g1 = millis(t);
+            sync(&device, layer().features.without_autodiff());
+            let f1 = millis(t);
             let t = Instant::now();
-            let mut products = vec![];
-            let mut first = 0;
-            for &(o, n) in &map.offsets {
-                let w = weight
-                    .clone()
-                    .slice([o..o + 1, 0..cin, 0..cout])
-                    .reshape([cin, cout]);
-                products.push(gathered.clone().slice([first..first + n, 0..cin]).matmul(w));
-                first += n;
-            }
-            let products = Tensor::cat(products, 0);
-            sync(&device, products.clone());
-            let m1 = millis(t);
-            let t = Instant::now();
-            let out = Tensor::<2>::zeros([map.out_len, cout], &device).select_assign(
-                0,
-                map.output.clone(),
-                products,
-                IndexingUpdateOp::Add,
-            );
-            sync(&device, out);
-            let a1 = millis(t);
+            let grads = layer().features.powi_scalar(2).sum().backward();
+            let _ = weight.grad(&grads).map(|g| g.into_data());
+            let b1 = millis(t) - f1;
             if rep > 0 {
-                g += g1 / 3.0;
-                m += m1 / 3.0;
-                a += a1 / 3.0;
+                f += f1 / 3.0;
+                b += b1 / 3.0;
             }
         }
         println!(
-            "stride {s} kernel {k} {cin:>3}→{cout:<3}: {:>7} → {:>7} rows, {:>8} pairs: gather {g:6.1} ms, matmuls {m:6.1} ms, index-add {a:6.1} ms",
+            "stride {s} kernel {k} {cin:>3}→{cout:<3}: {:>7} → {:>7} rows, {:>8} pairs ({:>8} padded, {} buckets): forward {f:6.1} ms, backward {b:6.1} ms",
             map.in_len,
             map.out_len,
-            map.pairs()
+            map.pairs(),
+            map.padded_pairs(),
+            map.buckets.len()
         );
-        gather += g;
-        matmul += m;
-        scatter += a;
+        forward += f;
+        backward += b;
     }
-    println!("total: gather {gather:.1} ms, matmuls {matmul:.1} ms, index-add {scatter:.1} ms");
+    println!("total: forward {forward:.1} ms, backward {backward:.1} ms");
 
     let model = (ccl::model::backbone("minkloc3d").unwrap().build)(&device).valid();
     let data: Vec<f32> = clouds.iter().flatten().flatten().copied().collect();

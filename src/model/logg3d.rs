@@ -92,6 +92,15 @@ impl LoGG3dConfig {
         }
     }
 
+    /// The demo-size configuration: the same network on clouds of 1024 points in voxels of
+    /// 0.02, so a voxel holds about as many points as the published 4096 in voxels of 0.01.
+    pub fn demo() -> LoGG3dConfig {
+        LoGG3dConfig {
+            voxel: 0.02,
+            ..LoGG3dConfig::ccl()
+        }
+    }
+
     pub fn init(&self, device: &Device) -> LoGG3d {
         let c = self.channels;
         let stem = vec![

@@ -103,6 +103,12 @@ pub const REGISTRY: &[BackboneEntry] = &[
         points: 4096,
         build: |d| Backbone::LoGG3d(logg3d::LoGG3dConfig::ccl().init(d)),
     },
+    BackboneEntry {
+        name: "logg3d-small",
+        description: "demo-size LoGG3D-Net: 1024 points in voxels of 0.02, the same network",
+        points: 1024,
+        build: |d| Backbone::LoGG3d(logg3d::LoGG3dConfig::demo().init(d)),
+    },
 ];
 
 /// Looks a backbone up by name; the error lists what exists.

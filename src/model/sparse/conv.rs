@@ -1,9 +1,11 @@
 //! Sparse 3D convolution and its transpose, from differentiable tensor ops: gather the input
 //! rows of every (input, output, offset) pair, multiply each offset's rows by its weight
 //! matrix, and index-add the products into the output rows. Burn's autodiff gives the
-//! backward pass (gather ↔ index-add).
+//! backward pass (gather ↔ index-add). Offsets with similar pair counts share one padded
+//! batched matmul (a [`Bucket`]): slicing one gathered tensor per offset instead made the
+//! backward allocate a full-size gradient for every offset.
 
-use super::kernel_map::{KernelMap, MapKind};
+use super::kernel_map::{Bucket, KernelMap, MapKind};
 use super::tensor::SparseTensor;
 use burn::module::{Module, Param};
 use burn::nn::Initializer;
@@ -13,27 +15,26 @@ use burn::tensor::{Device, IndexingUpdateOp, Tensor};
 fn convolve(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2> {
     let [_, cin, cout] = weight.dims();
     let device = features.device();
-    let gathered = features.select(0, map.input.clone()); // [pairs, C_in]
-    let mut products = Vec::with_capacity(map.offsets.len());
-    let mut start = 0;
-    for &(k, n) in &map.offsets {
-        let w = weight
+    let padded = Tensor::cat(vec![features, Tensor::zeros([1, cin], &device)], 0); // [M_in + 1, C_in]
+    let mut out = Tensor::zeros([map.out_len + 1, cout], &device); // the last row takes padding
+    for Bucket {
+        offsets,
+        rows,
+        input,
+        output,
+    } in &map.buckets
+    {
+        let n = offsets.dims()[0];
+        let gathered = padded
             .clone()
-            .slice([k..k + 1, 0..cin, 0..cout])
-            .reshape([cin, cout]);
-        products.push(gathered.clone().slice([start..start + n, 0..cin]).matmul(w)); // [n, C_out]
-        start += n;
+            .select(0, input.clone()) // [n · rows, C_in]
+            .reshape([n, *rows, cin]);
+        let products = gathered
+            .matmul(weight.clone().select(0, offsets.clone())) // [n, rows, C_out]
+            .reshape([n * rows, cout]);
+        out = out.select_assign(0, output.clone(), products, IndexingUpdateOp::Add);
     }
-    let out = Tensor::zeros([map.out_len, cout], &device);
-    if products.is_empty() {
-        return out;
-    }
-    out.select_assign(
-        0,
-        map.output.clone(),
-        Tensor::cat(products, 0),
-        IndexingUpdateOp::Add,
-    )
+    out.slice([0..map.out_len, 0..cout]) // [M_out, C_out]
 }
 
 /// A sparse convolution of `x` with `weight` [k³, C_in, C_out], stride 1 or 2.
