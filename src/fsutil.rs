@@ -61,3 +61,38 @@ pub fn replace_dir_atomic(dir: &Path, fill: impl FnOnce(&Path) -> Result<()>) ->
     }
     fs::rename(&tmp, dir).at(dir)
 }
+
+/// `target` relative to the folder `base` (both absolute, or both relative to the same
+/// folder), climbing with `..` where they part.
+pub fn relative_path(target: &Path, base: &Path) -> PathBuf {
+    let (t, b): (Vec<_>, Vec<_>) = (target.components().collect(), base.components().collect());
+    let common = t.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    if common == 0 && target.is_absolute() {
+        return target.to_path_buf();
+    }
+    let mut out = PathBuf::new();
+    for _ in common..b.len() {
+        out.push("..");
+    }
+    for c in &t[common..] {
+        out.push(c);
+    }
+    if out.as_os_str().is_empty() {
+        out.push(".");
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::relative_path;
+    use std::path::Path;
+
+    #[test]
+    fn relative_paths() {
+        let r = |t: &str, b: &str| relative_path(Path::new(t), Path::new(b));
+        assert_eq!(r("/data/demo/dcc", "/data/site"), Path::new("../demo/dcc"));
+        assert_eq!(r("/data/site", "/data/site"), Path::new("."));
+        assert_eq!(r("/data/site/a", "/data/site"), Path::new("a"));
+    }
+}

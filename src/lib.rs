@@ -3,7 +3,8 @@
 //! The crate is organised as the pipeline it implements: [`sim`] writes a synthetic
 //! multi-domain benchmark in the real datasets' formats, [`data`] loads any benchmark in those
 //! formats into training tuples and evaluation sets, and [`eval`] scores global descriptors
-//! with the paper's recall protocols and continual-learning metrics.
+//! with the paper's recall protocols and continual-learning metrics; [`ros`] turns ROS 2
+//! recordings into environments.
 
 pub mod backend;
 pub mod bench;
@@ -15,6 +16,7 @@ pub mod fsutil;
 pub mod inspect;
 pub mod learn;
 pub mod model;
+pub mod ros;
 pub mod sim;
 
 pub use error::{Error, Result};

@@ -10,6 +10,8 @@ use ccl::eval::benchmark::{
 use ccl::eval::export::{write_export, write_recall_json};
 use ccl::experiment::runner::RunOptions;
 use ccl::inspect::{birdseye::write_birdseye, summary};
+use ccl::ros::mcap::Compression;
+use ccl::ros::{export_sequence, ingest, IngestOptions};
 use ccl::sim::{generate, GenerateOptions, Preset};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -38,6 +40,19 @@ enum Command {
         /// Points per preprocessed cloud.
         #[arg(long, default_value_t = 4096)]
         points: usize,
+        /// `mcap` also writes every MulRan-layout drive as a ROS 2 bag under <out>/bags.
+        #[arg(long, value_enum, default_value = "native")]
+        format: GenerateFormat,
+    },
+    /// Read a robot recording into an environment.
+    Ingest {
+        #[command(subcommand)]
+        command: IngestCommand,
+    },
+    /// Write a MulRan-layout sequence as a recording.
+    Export {
+        #[command(subcommand)]
+        command: ExportCommand,
     },
     /// Run an experiment file: every variant × backbone × seed through the continual protocol.
     Run {
@@ -108,6 +123,59 @@ enum Command {
     },
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum GenerateFormat {
+    /// The real datasets' formats.
+    Native,
+    /// The real datasets' formats plus a ROS 2 MCAP bag per MulRan-layout drive.
+    Mcap,
+}
+
+#[derive(Subcommand)]
+enum IngestCommand {
+    /// A ROS 2 bag (MCAP): PointCloud2 scans with Odometry, PoseStamped or TF poses become one
+    /// sequence of the environment in OUT (raw MulRan layout) and its protocol.toml.
+    Mcap {
+        bag: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Sequence name (default: the bag's file stem).
+        #[arg(long)]
+        sequence: Option<String>,
+        /// The PointCloud2 topic (needed when the bag has several).
+        #[arg(long)]
+        cloud_topic: Option<String>,
+        /// The Odometry, PoseStamped or TFMessage topic (needed when the bag has several).
+        #[arg(long)]
+        pose_topic: Option<String>,
+        /// The frame whose poses place the scans (default: the clouds' frame_id).
+        #[arg(long)]
+        frame: Option<String>,
+        /// Add the drive as a test sequence (default: a training sequence).
+        #[arg(long)]
+        test: bool,
+        /// A protocol whose environments come first in OUT/protocol.toml, so that a continual
+        /// run visits them and then this site.
+        #[arg(long)]
+        after: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum ExportCommand {
+    /// A MulRan-layout sequence folder as a ROS 2 bag (PointCloud2 + Odometry).
+    Mcap {
+        sequence: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value = "zstd")]
+        compression: Compression,
+        /// Write the drive this many times in a row (for large test bags).
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+    },
+}
+
 #[derive(Subcommand)]
 enum ModelCommand {
     /// The parameter table of a registered backbone and its parameter count.
@@ -149,6 +217,25 @@ fn load(
     Ok(envs)
 }
 
+/// Every MulRan-layout drive of a generated benchmark as `<out>/bags/<sequence>.mcap`.
+fn export_bags(out: &std::path::Path) -> anyhow::Result<Vec<PathBuf>> {
+    let protocol = Protocol::load(&out.join("protocol.toml"))?;
+    let mut bags = vec![];
+    for env in &protocol.environments {
+        let sequences = env
+            .training_sequences
+            .iter()
+            .chain(&env.test_sequences)
+            .flatten();
+        for seq in sequences {
+            let bag = out.join("bags").join(format!("{seq}.mcap"));
+            export_sequence(&protocol.root(env).join(seq), &bag, Compression::Zstd, 1)?;
+            bags.push(bag);
+        }
+    }
+    Ok(bags)
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Generate {
@@ -156,6 +243,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             seed,
             points,
+            format,
         } => {
             let report = generate(&GenerateOptions {
                 preset,
@@ -173,6 +261,75 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 report.seconds,
                 report.rays as f64 / 1e6,
                 report.rays_per_second() / 1e6
+            );
+            if let GenerateFormat::Mcap = format {
+                for bag in export_bags(&out)? {
+                    println!("wrote {}", bag.display());
+                }
+            }
+        }
+        Command::Ingest {
+            command:
+                IngestCommand::Mcap {
+                    bag,
+                    out,
+                    sequence,
+                    cloud_topic,
+                    pose_topic,
+                    frame,
+                    test,
+                    after,
+                },
+        } => {
+            let r = ingest(&IngestOptions {
+                bag,
+                out,
+                sequence,
+                cloud_topic,
+                pose_topic,
+                frame,
+                test,
+                after,
+                progress: true,
+            })?;
+            println!(
+                "{}: {} scans ({} outside the pose stream skipped, {} non-finite points dropped) and {} poses of frame `{}` from {} and {}",
+                r.sequence,
+                r.scans,
+                r.outside_poses,
+                r.non_finite_points,
+                r.poses,
+                r.frame,
+                r.cloud_topic,
+                r.pose_topic
+            );
+            println!(
+                "read {:.1} MB in {:.1} s: {:.1} scans/s, {:.1} MB/s; protocol {}",
+                r.bytes as f64 / 1e6,
+                r.seconds,
+                r.scans_per_second(),
+                r.megabytes_per_second(),
+                r.protocol.display()
+            );
+        }
+        Command::Export {
+            command:
+                ExportCommand::Mcap {
+                    sequence,
+                    out,
+                    compression,
+                    repeat,
+                },
+        } => {
+            let start = std::time::Instant::now();
+            let r = export_sequence(&sequence, &out, compression, repeat)?;
+            println!(
+                "wrote {}: {} scans, {} poses, {:.1} MB in {:.1} s",
+                out.display(),
+                r.scans,
+                r.poses,
+                r.bytes as f64 / 1e6,
+                start.elapsed().as_secs_f64()
             );
         }
         Command::Data { command } => match command {

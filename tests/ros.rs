@@ -1,0 +1,398 @@
+//! ROS 2 recordings: a synthetic drive written as MCAP and ingested back gives the same scans
+//! and poses as its MulRan-layout folder, for every compression and with or without a
+//! summary; bad bags (truncated, corrupted, ambiguous, foreign) are errors, never panics.
+
+mod common;
+
+use ccl::data::mulran;
+use ccl::data::protocol::Protocol;
+use ccl::ros::mcap::{Compression, McapWriter};
+use ccl::ros::messages::{
+    datatype, encode_odometry, odometry_schema, point_cloud2_schema, Header, PointCloud2,
+    PointField,
+};
+use ccl::ros::pose::StampedPose;
+use ccl::ros::{export_sequence, ingest, IngestOptions};
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+fn smoke_sequence() -> PathBuf {
+    let protocol = Protocol::load(&common::smoke_protocol()).unwrap();
+    let env = protocol.environment("dcc").unwrap();
+    protocol
+        .root(env)
+        .join(&env.training_sequences.as_ref().unwrap()[0])
+}
+
+fn options(bag: &Path, out: &Path) -> IngestOptions {
+    IngestOptions {
+        bag: bag.to_path_buf(),
+        out: out.to_path_buf(),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn generated_bags_ingest_to_the_same_scans_and_poses() {
+    let seq = smoke_sequence();
+    let tmp = tempfile::tempdir().unwrap();
+    for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
+        let bag = tmp.path().join(format!("{compression:?}.mcap"));
+        let written = export_sequence(&seq, &bag, compression, 1).unwrap();
+        let out = tmp.path().join(format!("site-{compression:?}"));
+        let report = ingest(&IngestOptions {
+            sequence: Some("drive".into()),
+            ..options(&bag, &out)
+        })
+        .unwrap();
+        assert_eq!(report.scans, written.scans);
+        assert_eq!(report.outside_poses, 0);
+        assert_eq!(report.poses, written.poses);
+        let ingested = out.join("drive");
+        let scans = mulran::list_scans(&seq).unwrap();
+        assert_eq!(mulran::list_scans(&ingested).unwrap(), scans);
+        for ns in &scans {
+            let a = std::fs::read(mulran::scan_path(&seq, *ns)).unwrap();
+            let b = std::fs::read(mulran::scan_path(&ingested, *ns)).unwrap();
+            assert!(a == b, "scan {ns} differs after the round trip");
+        }
+        let (a, b) = (
+            mulran::read_poses(&seq).unwrap(),
+            mulran::read_poses(&ingested).unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        for (p, q) in a.iter().zip(&b) {
+            assert_eq!(p.ns, q.ns);
+            for k in 0..3 {
+                assert!((p.translation[k] - q.translation[k]).abs() < 1e-6);
+            }
+            for k in 0..9 {
+                assert!((p.rotation[k] - q.rotation[k]).abs() < 1e-6);
+            }
+        }
+        // The written protocol loads, and the environment is scored like any other.
+        let protocol = Protocol::load(&out.join("protocol.toml")).unwrap();
+        let env = &protocol.environments[0];
+        assert_eq!(
+            env.training_sequences.as_deref(),
+            Some(&["drive".to_string()][..])
+        );
+        let loaded =
+            ccl::data::environment::load_all(&protocol, ccl::data::environment::LoadParts::TEST)
+                .unwrap();
+        let original = ccl::data::environment::load_all(
+            &Protocol::load(&common::smoke_protocol()).unwrap(),
+            ccl::data::environment::LoadParts::TEST,
+        )
+        .unwrap();
+        let dcc = original.iter().find(|e| e.spec.name == "dcc").unwrap();
+        assert!(!loaded[0].test.is_empty() && !dcc.test.is_empty());
+    }
+}
+
+/// A small bag written here: `scans` clouds of `points` points on `/points` (float32 x, y, z
+/// at offsets 0, 4, 8 and intensity at 12, point_step 16) at 10 Hz from t = 1 s, and
+/// odometry at 20 Hz from `pose_start` s for `pose_len` s, in chunks of `chunk` bytes.
+#[derive(Clone)]
+struct TinyBag {
+    scans: usize,
+    points: usize,
+    pose_start: f64,
+    pose_len: f64,
+    chunk: usize,
+    summary: bool,
+    extra_cloud_topic: bool,
+}
+
+impl Default for TinyBag {
+    fn default() -> Self {
+        TinyBag {
+            scans: 12,
+            points: 64,
+            pose_start: 0.5,
+            pose_len: 2.0,
+            chunk: 4096,
+            summary: true,
+            extra_cloud_topic: false,
+        }
+    }
+}
+
+fn tiny_cloud(ns: i64, points: usize) -> Vec<u8> {
+    let mut data = vec![];
+    for i in 0..points {
+        let a = i as f32 * 0.1;
+        for v in [a.cos() * 5.0, a.sin() * 5.0, (i % 7) as f32 * 0.1, i as f32] {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    let field = |name: &str, offset| PointField {
+        name: name.into(),
+        offset,
+        datatype: datatype::FLOAT32,
+        count: 1,
+    };
+    PointCloud2 {
+        header: Header {
+            stamp_ns: ns,
+            frame_id: "lidar".into(),
+        },
+        height: 1,
+        width: points as u32,
+        fields: vec![
+            field("x", 0),
+            field("y", 4),
+            field("z", 8),
+            field("intensity", 12),
+        ],
+        is_bigendian: false,
+        point_step: 16,
+        row_step: 16 * points as u32,
+        data: &data,
+        is_dense: true,
+    }
+    .encode(true)
+}
+
+impl TinyBag {
+    fn bytes(&self, compression: Compression) -> Vec<u8> {
+        let mut w = McapWriter::new(Cursor::new(vec![]), "tiny.mcap", compression)
+            .unwrap()
+            .with_chunk_size(self.chunk);
+        if !self.summary {
+            w = w.without_summary();
+        }
+        let cs = w
+            .add_schema(
+                "sensor_msgs/msg/PointCloud2",
+                "ros2msg",
+                point_cloud2_schema().as_bytes(),
+            )
+            .unwrap();
+        let os = w
+            .add_schema(
+                "nav_msgs/msg/Odometry",
+                "ros2msg",
+                odometry_schema().as_bytes(),
+            )
+            .unwrap();
+        let cloud = w.add_channel(cs, "/points", "cdr").unwrap();
+        let odom = w.add_channel(os, "/odom", "cdr").unwrap();
+        let extra = self
+            .extra_cloud_topic
+            .then(|| w.add_channel(cs, "/points_front", "cdr").unwrap());
+        let mut events: Vec<(i64, bool)> = (0..self.scans)
+            .map(|i| (1_000_000_000 + i as i64 * 100_000_000, true))
+            .collect();
+        let poses = (self.pose_len * 20.0) as i64;
+        events
+            .extend((0..=poses).map(|i| ((self.pose_start * 1e9) as i64 + i * 50_000_000, false)));
+        events.sort();
+        for (seq, (ns, is_cloud)) in events.into_iter().enumerate() {
+            if is_cloud {
+                let data = tiny_cloud(ns, self.points);
+                w.write(cloud, seq as u32, ns as u64, &data).unwrap();
+                if let Some(extra) = extra {
+                    w.write(extra, seq as u32, ns as u64, &data).unwrap();
+                }
+            } else {
+                let t = ns as f64 / 1e9;
+                let pose = StampedPose {
+                    ns,
+                    frame: "lidar".into(),
+                    translation: [t * 3.0, 1.0, 0.0],
+                    rotation: [0.0, 0.0, (t / 4.0).sin(), (t / 4.0).cos()],
+                };
+                let header = Header {
+                    stamp_ns: ns,
+                    frame_id: "map".into(),
+                };
+                w.write(
+                    odom,
+                    seq as u32,
+                    ns as u64,
+                    &encode_odometry(&header, &pose),
+                )
+                .unwrap();
+            }
+        }
+        w.finish().unwrap().into_inner()
+    }
+}
+
+fn ingest_bytes(
+    bytes: &[u8],
+    dir: &Path,
+    opts: impl FnOnce(&mut IngestOptions),
+) -> ccl::Result<ccl::ros::IngestReport> {
+    let bag = dir.join("bag.mcap");
+    std::fs::write(&bag, bytes).unwrap();
+    let out = dir.join("site");
+    let _ = std::fs::remove_dir_all(&out);
+    let mut o = options(&bag, &out);
+    opts(&mut o);
+    ingest(&o)
+}
+
+#[test]
+fn streaming_and_indexed_reads_agree_and_scans_outside_the_poses_are_skipped() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Poses from 0.5 s to 1.5 s: the scans at 1.0 … 1.5 s have poses, 1.6 … 2.1 s do not.
+    let base = TinyBag {
+        pose_len: 1.0,
+        ..Default::default()
+    };
+    let mut outcomes = vec![];
+    for summary in [true, false] {
+        for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
+            let bag = TinyBag {
+                summary,
+                ..base.clone()
+            };
+            let r = ingest_bytes(&bag.bytes(compression), tmp.path(), |_| {}).unwrap();
+            assert_eq!(
+                (r.scans, r.outside_poses),
+                (6, 6),
+                "summary {summary} {compression:?}"
+            );
+            assert_eq!(r.poses, 21);
+            let seq = tmp.path().join("site/bag");
+            let first = std::fs::read(mulran::scan_path(&seq, 1_000_000_000)).unwrap();
+            outcomes.push((first, std::fs::read(seq.join("global_pose.csv")).unwrap()));
+        }
+    }
+    assert!(outcomes.windows(2).all(|w| w[0] == w[1]));
+}
+
+#[test]
+fn ambiguous_missing_and_foreign_input_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let two = TinyBag {
+        extra_cloud_topic: true,
+        ..Default::default()
+    }
+    .bytes(Compression::Lz4);
+    let e = ingest_bytes(&two, tmp.path(), |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("--cloud-topic") && e.contains("/points_front"),
+        "{e}"
+    );
+    let r = ingest_bytes(&two, tmp.path(), |o| {
+        o.cloud_topic = Some("/points_front".into())
+    })
+    .unwrap();
+    assert_eq!(r.cloud_topic, "/points_front");
+    let e = ingest_bytes(&two, tmp.path(), |o| o.cloud_topic = Some("/odom".into()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("nav_msgs/msg/Odometry") && e.contains("not sensor_msgs"),
+        "{e}"
+    );
+    let e = ingest_bytes(&two, tmp.path(), |o| {
+        o.cloud_topic = Some("/points".into());
+        o.pose_topic = Some("/gps".into());
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("no topic `/gps`"), "{e}");
+
+    // Poses entirely after the scans.
+    let late = TinyBag {
+        pose_start: 10.0,
+        ..Default::default()
+    }
+    .bytes(Compression::None);
+    let e = ingest_bytes(&late, tmp.path(), |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no pose in the scans' time range"), "{e}");
+    assert!(
+        !tmp.path().join("site/bag").exists(),
+        "a failed ingest left a sequence behind"
+    );
+    let leftovers: Vec<_> = std::fs::read_dir(tmp.path().join("site"))
+        .unwrap()
+        .collect();
+    assert!(leftovers.is_empty(), "staging left behind: {leftovers:?}");
+
+    let e = ingest_bytes(b"PK\x03\x04 not a bag", tmp.path(), |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not an MCAP file"), "{e}");
+
+    // Through the binary: one line on stderr, non-zero exit.
+    let junk = tmp.path().join("junk.mcap");
+    std::fs::write(&junk, b"hello").unwrap();
+    let out = tmp.path().join("out");
+    let (code, _, stderr) = common::ccl(&[
+        "ingest",
+        "mcap",
+        junk.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("junk.mcap") && stderr.contains("not an MCAP file"),
+        "{stderr}"
+    );
+}
+
+/// A deterministic byte stream for the fuzz loop.
+fn next(state: &mut u64) -> u64 {
+    *state = state
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    *state >> 33
+}
+
+/// Corruptions per bag: 150, or `$CCL_FUZZ_ITERATIONS` for a longer run.
+fn fuzz_iterations() -> usize {
+    std::env::var("CCL_FUZZ_ITERATIONS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(150)
+}
+
+#[test]
+fn truncated_and_corrupted_bags_never_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut state = 1u64;
+    for (summary, compression) in [
+        (true, Compression::Zstd),
+        (false, Compression::Lz4),
+        (true, Compression::None),
+    ] {
+        let bag = TinyBag {
+            scans: 6,
+            points: 16,
+            chunk: 1024,
+            summary,
+            ..Default::default()
+        }
+        .bytes(compression);
+        // Every truncation point in steps, then random byte corruptions.
+        for cut in (0..bag.len()).step_by(bag.len() / 60 + 1) {
+            let r = ingest_bytes(&bag[..cut], tmp.path(), |_| {});
+            assert!(
+                r.is_err(),
+                "a bag cut at {cut} of {} bytes was accepted",
+                bag.len()
+            );
+        }
+        for _ in 0..fuzz_iterations() {
+            let mut bad = bag.clone();
+            for _ in 0..1 + next(&mut state) % 4 {
+                let at = (next(&mut state) as usize) % bad.len();
+                bad[at] ^= 1 << (next(&mut state) % 8);
+            }
+            // Corruption may hit only padding or message payload bytes: either outcome is
+            // fine, as long as it is a value and not a panic.
+            let _ = ingest_bytes(&bad, tmp.path(), |_| {});
+        }
+    }
+}
