@@ -15,6 +15,7 @@ pub mod experiment;
 pub mod fsutil;
 pub mod inspect;
 pub mod learn;
+pub mod localize;
 pub mod model;
 pub mod ros;
 pub mod sim;

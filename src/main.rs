@@ -10,6 +10,7 @@ use ccl::eval::benchmark::{
 use ccl::eval::export::{write_export, write_recall_json};
 use ccl::experiment::runner::RunOptions;
 use ccl::inspect::{birdseye::write_birdseye, summary};
+use ccl::localize::{scan_files, BuildOptions, Localized, Localizer, PlaceIndex};
 use ccl::ros::mcap::Compression;
 use ccl::ros::{export_sequence, ingest, IngestOptions};
 use ccl::sim::{generate, GenerateOptions, Preset};
@@ -48,6 +49,34 @@ enum Command {
     Ingest {
         #[command(subcommand)]
         command: IngestCommand,
+    },
+    /// Build a place index of an environment for `ccl localize`.
+    Index {
+        #[command(subcommand)]
+        command: IndexCommand,
+    },
+    /// Find where scans were taken: their nearest places in an index.
+    Localize {
+        #[arg(long)]
+        index: PathBuf,
+        /// The checkpoint the index was built with.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// A scan file in the environment's layout, or a folder of them (repeatable).
+        #[arg(long = "scan", required_unless_present = "mcap")]
+        scans: Vec<PathBuf>,
+        /// A ROS 2 bag whose PointCloud2 scans are the queries.
+        #[arg(long, conflicts_with = "scans")]
+        mcap: Option<PathBuf>,
+        #[arg(long)]
+        cloud_topic: Option<String>,
+        #[arg(long, default_value_t = 5)]
+        top: usize,
+        /// One JSON object per query on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+        #[arg(long, value_enum)]
+        backend: Option<BackendKind>,
     },
     /// Write a MulRan-layout sequence as a recording.
     Export {
@@ -158,6 +187,26 @@ enum IngestCommand {
         /// run visits them and then this site.
         #[arg(long)]
         after: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum IndexCommand {
+    /// Describe an environment's test scans (its evaluation database) with a checkpoint.
+    Build {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        protocol: PathBuf,
+        #[arg(long)]
+        environment: String,
+        /// Index only this run or sequence (repeatable).
+        #[arg(long = "run")]
+        runs: Vec<String>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum)]
+        backend: Option<BackendKind>,
     },
 }
 
@@ -311,6 +360,91 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 r.megabytes_per_second(),
                 r.protocol.display()
             );
+        }
+        Command::Index {
+            command:
+                IndexCommand::Build {
+                    checkpoint,
+                    protocol,
+                    environment,
+                    runs,
+                    out,
+                    backend,
+                },
+        } => {
+            let device = BackendKind::resolve(backend)?.device()?;
+            let start = std::time::Instant::now();
+            let index = PlaceIndex::build(
+                &BuildOptions {
+                    checkpoint: &checkpoint,
+                    protocol: &protocol,
+                    environment: &environment,
+                    runs: &runs,
+                },
+                &device,
+            )?;
+            index.save(&out)?;
+            println!(
+                "indexed {} places of `{environment}` in {:.1} s: {}",
+                index.header.places.len(),
+                start.elapsed().as_secs_f64(),
+                out.display()
+            );
+        }
+        Command::Localize {
+            index,
+            checkpoint,
+            scans,
+            mcap,
+            cloud_topic,
+            top,
+            json,
+            backend,
+        } => {
+            let device = BackendKind::resolve(backend)?.device()?;
+            let localizer = Localizer::new(&index, &checkpoint, &device)?;
+            let (mut n, mut descriptor_ms, mut search_ms) = (0usize, 0.0, 0.0);
+            let mut show = |r: Localized| -> ccl::Result<()> {
+                n += 1;
+                descriptor_ms += r.descriptor_ms;
+                search_ms += r.search_ms;
+                if json {
+                    println!("{}", serde_json::to_string(&r).expect("answers serialise"));
+                } else {
+                    println!("{}", r.query);
+                    for m in &r.matches {
+                        println!(
+                            "  {:>2}. distance {:.4}  {} {}  at ({:.1}, {:.1})",
+                            m.rank,
+                            m.distance,
+                            m.place.run,
+                            m.place.timestamp,
+                            m.place.position[0],
+                            m.place.position[1]
+                        );
+                    }
+                }
+                Ok(())
+            };
+            match mcap {
+                Some(bag) => {
+                    localizer.localize_bag(&bag, cloud_topic.as_deref(), top, &mut show)?;
+                }
+                None => {
+                    for file in scan_files(&scans)? {
+                        let q = localizer.query_file(&file)?;
+                        show(localizer.localize(&q, top))?;
+                    }
+                }
+            }
+            if n > 0 {
+                eprintln!(
+                    "{n} queries against {} places: descriptor {:.1} ms, search {:.2} ms per scan",
+                    localizer.index.header.places.len(),
+                    descriptor_ms / n as f64,
+                    search_ms / n as f64
+                );
+            }
         }
         Command::Export {
             command:

@@ -7,9 +7,10 @@
 //! stream in memory (a few doubles per pose); scans outside the pose stream are dropped and
 //! counted. The staging folder is renamed into place only when everything succeeded.
 
-use super::mcap::{Channel, McapReader, Record, Schema, Summary};
+use super::mcap::{McapReader, Record, Summary};
 use super::messages::{decode_poses, MessageKind, PointCloud2};
 use super::pose::{pose_at, StampedPose};
+use super::topics::{choose, cloud_topic, discover, topics};
 use crate::data::mulran::{self, Pose};
 use crate::data::protocol::{EnvironmentSpec, Format, Protocol};
 use crate::error::{Error, IoContext, Result};
@@ -64,127 +65,6 @@ impl IngestReport {
     pub fn megabytes_per_second(&self) -> f64 {
         self.bytes as f64 / 1e6 / self.seconds.max(1e-9)
     }
-}
-
-/// A channel with what its schema makes it.
-#[derive(Clone, Debug)]
-struct Topic {
-    channel: Channel,
-    schema: String,
-    kind: Option<MessageKind>,
-}
-
-fn topics(
-    channels: &BTreeMap<u16, Channel>,
-    schemas: &BTreeMap<u16, Schema>,
-) -> BTreeMap<u16, Topic> {
-    channels
-        .iter()
-        .map(|(&id, c)| {
-            let schema = schemas
-                .get(&c.schema_id)
-                .map(|s| s.name.clone())
-                .unwrap_or_default();
-            let kind = MessageKind::from_schema(&schema);
-            let topic = Topic {
-                channel: c.clone(),
-                schema,
-                kind,
-            };
-            (id, topic)
-        })
-        .collect()
-}
-
-/// Schemas and channels of a bag without a summary, from a pass over its data.
-fn discover(bag: &Path) -> Result<BTreeMap<u16, Topic>> {
-    let mut reader = McapReader::open(bag)?;
-    let (mut channels, mut schemas) = (BTreeMap::new(), BTreeMap::new());
-    while let Some(record) = reader.next_record()? {
-        match record {
-            Record::Schema(s) => {
-                schemas.insert(s.id, s);
-            }
-            Record::Channel(c) => {
-                channels.insert(c.id, c);
-            }
-            Record::Message(_) => {}
-        }
-    }
-    Ok(topics(&channels, &schemas))
-}
-
-/// Picks the topic named `wanted`, or the only candidate; the error lists the candidates.
-fn choose(
-    bag: &Path,
-    topics: &BTreeMap<u16, Topic>,
-    wanted: Option<&str>,
-    what: &str,
-    option: &str,
-    fits: impl Fn(&Topic) -> bool,
-) -> Result<Topic> {
-    let candidates: Vec<&Topic> = topics.values().filter(|t| fits(t)).collect();
-    let names = |ts: &[&Topic]| {
-        ts.iter()
-            .map(|t| format!("{} ({})", t.channel.topic, t.schema))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
-    let topic = match wanted {
-        Some(name) => {
-            let Some(t) = topics.values().find(|t| t.channel.topic == name) else {
-                let all: Vec<&Topic> = topics.values().collect();
-                return Err(Error::format(
-                    bag,
-                    format!("no topic `{name}` (topics: {})", names(&all)),
-                ));
-            };
-            if !fits(t) {
-                return Err(Error::format(
-                    bag,
-                    format!(
-                        "topic `{name}` has schema `{}`, not {what}",
-                        if t.schema.is_empty() {
-                            "none"
-                        } else {
-                            &t.schema
-                        }
-                    ),
-                ));
-            }
-            t
-        }
-        None => match candidates.as_slice() {
-            [one] => one,
-            [] => {
-                let all: Vec<&Topic> = topics.values().collect();
-                return Err(Error::format(
-                    bag,
-                    format!("no {what} topic (topics: {})", names(&all)),
-                ));
-            }
-            many => {
-                return Err(Error::format(
-                    bag,
-                    format!(
-                        "{} {what} topics, pick one with {option}: {}",
-                        many.len(),
-                        names(many)
-                    ),
-                ))
-            }
-        },
-    };
-    if topic.channel.message_encoding != "cdr" {
-        return Err(Error::format(
-            bag,
-            format!(
-                "topic `{}` is encoded as `{}`; ROS 2 messages are `cdr`",
-                topic.channel.topic, topic.channel.message_encoding
-            ),
-        ));
-    }
-    Ok(topic.clone())
 }
 
 /// Removes the staging folder unless the ingest succeeded.
@@ -252,14 +132,7 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
         Some(s) => topics(&s.channels, &s.schemas),
         None => discover(bag)?,
     };
-    let cloud = choose(
-        bag,
-        &topics,
-        opts.cloud_topic.as_deref(),
-        "sensor_msgs/msg/PointCloud2",
-        "--cloud-topic",
-        |t| t.kind == Some(MessageKind::PointCloud2),
-    )?;
+    let cloud = cloud_topic(bag, &topics, opts.cloud_topic.as_deref())?;
     let pose = choose(
         bag,
         &topics,
@@ -287,7 +160,7 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
     while let Some(record) = reader.next_record()? {
         let Record::Message(m) = record else { continue };
         count += 1;
-        if count % 64 == 0 {
+        if count.is_multiple_of(64) {
             progress.set_position(reader.position());
             progress.set_message(format!("{} scans", scans.len()));
         }

@@ -103,6 +103,7 @@ pub struct PointCloud2<'a> {
 
 /// A decoded scan: (x, y, z, intensity) of its finite points, and how many were not finite
 /// (the NaN points of a non-dense cloud).
+#[derive(Debug)]
 pub struct Scan {
     pub points: Vec<[f32; 4]>,
     pub non_finite: usize,

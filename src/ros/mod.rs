@@ -8,6 +8,7 @@ pub mod ingest;
 pub mod mcap;
 pub mod messages;
 pub mod pose;
+pub mod topics;
 
 pub use export::export_sequence;
 pub use ingest::{ingest, IngestOptions, IngestReport};
