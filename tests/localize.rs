@@ -138,7 +138,10 @@ fn held_out_scans_are_localised_at_the_evaluated_recall() {
         assert!(m[0]["distance"].as_f64().unwrap() <= m[1]["distance"].as_f64().unwrap());
     }
     let localised = 100.0 * hits as f64 / scored.len() as f64;
-    eprintln!("localised {localised:.1} %, evaluated {expected:.1} %, {} queries", scored.len());
+    eprintln!(
+        "localised {localised:.1} %, evaluated {expected:.1} %, {} queries",
+        scored.len()
+    );
     // The same descriptors up to batch-dependent rounding: at most one query may flip.
     assert!(
         (localised - expected).abs() <= 100.0 / scored.len() as f64 + 1e-9,

@@ -6,6 +6,7 @@ mod common;
 
 use ccl::data::mulran;
 use ccl::data::protocol::Protocol;
+use ccl::ros::cdr::CdrWriter;
 use ccl::ros::mcap::{Compression, McapWriter};
 use ccl::ros::messages::{
     datatype, encode_odometry, odometry_schema, point_cloud2_schema, Header, PointCloud2,
@@ -102,6 +103,9 @@ struct TinyBag {
     chunk: usize,
     summary: bool,
     extra_cloud_topic: bool,
+    /// Poses as TFMessages on `/tf` (child frames `base_link`, a decoy, and `lidar`)
+    /// instead of Odometry.
+    tf: bool,
 }
 
 impl Default for TinyBag {
@@ -114,6 +118,7 @@ impl Default for TinyBag {
             chunk: 4096,
             summary: true,
             extra_cloud_topic: false,
+            tf: false,
         }
     }
 }
@@ -154,6 +159,25 @@ fn tiny_cloud(ns: i64, points: usize) -> Vec<u8> {
     .encode(true)
 }
 
+/// A TFMessage placing a decoy `base_link` and then `pose.frame`.
+fn tf_message(header: &Header, pose: &StampedPose) -> Vec<u8> {
+    let mut w = CdrWriter::new(true);
+    w.sequence_len(2);
+    for (child, t) in [
+        ("base_link", [9.0, 9.0, 9.0]),
+        (pose.frame.as_str(), pose.translation),
+    ] {
+        w.i32((header.stamp_ns / 1_000_000_000) as i32);
+        w.u32((header.stamp_ns % 1_000_000_000) as u32);
+        w.string(&header.frame_id);
+        w.string(child);
+        for v in t.iter().chain(&pose.rotation) {
+            w.f64(*v);
+        }
+    }
+    w.finish()
+}
+
 impl TinyBag {
     fn bytes(&self, compression: Compression) -> Vec<u8> {
         let mut w = McapWriter::new(Cursor::new(vec![]), "tiny.mcap", compression)
@@ -169,15 +193,17 @@ impl TinyBag {
                 point_cloud2_schema().as_bytes(),
             )
             .unwrap();
+        let (pose_schema, pose_topic) = if self.tf {
+            ("tf2_msgs/msg/TFMessage", "/tf")
+        } else {
+            ("nav_msgs/msg/Odometry", "/odom")
+        };
+        let definition = if self.tf { String::new() } else { odometry_schema() };
         let os = w
-            .add_schema(
-                "nav_msgs/msg/Odometry",
-                "ros2msg",
-                odometry_schema().as_bytes(),
-            )
+            .add_schema(pose_schema, "ros2msg", definition.as_bytes())
             .unwrap();
         let cloud = w.add_channel(cs, "/points", "cdr").unwrap();
-        let odom = w.add_channel(os, "/odom", "cdr").unwrap();
+        let odom = w.add_channel(os, pose_topic, "cdr").unwrap();
         let extra = self
             .extra_cloud_topic
             .then(|| w.add_channel(cs, "/points_front", "cdr").unwrap());
@@ -207,13 +233,12 @@ impl TinyBag {
                     stamp_ns: ns,
                     frame_id: "map".into(),
                 };
-                w.write(
-                    odom,
-                    seq as u32,
-                    ns as u64,
-                    &encode_odometry(&header, &pose),
-                )
-                .unwrap();
+                let data = if self.tf {
+                    tf_message(&header, &pose)
+                } else {
+                    encode_odometry(&header, &pose)
+                };
+                w.write(odom, seq as u32, ns as u64, &data).unwrap();
             }
         }
         w.finish().unwrap().into_inner()
@@ -262,6 +287,25 @@ fn streaming_and_indexed_reads_agree_and_scans_outside_the_poses_are_skipped() {
         }
     }
     assert!(outcomes.windows(2).all(|w| w[0] == w[1]));
+
+    // The same poses from a TF stream: the clouds' frame is picked among the child frames.
+    let tf = TinyBag {
+        tf: true,
+        ..base.clone()
+    };
+    let r = ingest_bytes(&tf.bytes(Compression::Zstd), tmp.path(), |_| {}).unwrap();
+    assert_eq!((r.frame.as_str(), r.scans, r.poses), ("lidar", 6, 21));
+    let csv = std::fs::read(tmp.path().join("site/bag/global_pose.csv")).unwrap();
+    assert_eq!(csv, outcomes[0].1);
+    let e = ingest_bytes(&tf.bytes(Compression::Zstd), tmp.path(), |o| {
+        o.frame = Some("camera".into())
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("no frame `camera`") && e.contains("base_link, lidar"),
+        "{e}"
+    );
 }
 
 #[test]
