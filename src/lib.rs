@@ -17,6 +17,7 @@ pub mod inspect;
 pub mod learn;
 pub mod localize;
 pub mod model;
+pub mod plot;
 pub mod ros;
 pub mod sim;
 

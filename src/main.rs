@@ -101,6 +101,15 @@ enum Command {
         #[arg(long = "seed")]
         seeds: Vec<u64>,
     },
+    /// Regenerate every table and figure of a results folder (no retraining).
+    Report {
+        results: PathBuf,
+        /// Skip the t-SNE plots (they describe test clouds with the saved checkpoints).
+        #[arg(long)]
+        no_tsne: bool,
+        #[arg(long, value_enum)]
+        backend: Option<BackendKind>,
+    },
     /// Inspect the registered backbones.
     Model {
         #[command(subcommand)]
@@ -360,6 +369,23 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 r.megabytes_per_second(),
                 r.protocol.display()
             );
+        }
+        Command::Report {
+            results,
+            no_tsne,
+            backend,
+        } => {
+            let device = BackendKind::resolve(backend)?.device()?;
+            let outcome = ccl::experiment::figures::report(&results, &device, !no_tsne)?;
+            for f in &outcome.files {
+                println!("wrote {}", f.display());
+            }
+            for m in &outcome.missing_cells {
+                eprintln!("missing cell: {m}");
+            }
+            for m in &outcome.skipped {
+                eprintln!("skipped: {m}");
+            }
         }
         Command::Index {
             command:

@@ -87,6 +87,68 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         }
     }
 
+    // `ccl report` regenerates the table and draws every figure, the same bytes each time.
+    let device = BackendKind::Flex.device().unwrap();
+    let report = ccl::experiment::figures::report(&out, &device, true).unwrap();
+    assert!(
+        report.missing_cells.is_empty() && report.skipped.is_empty(),
+        "{report:?}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("table.md")).unwrap(),
+        table
+    );
+    let kinds = ["heatmap", "curves", "memory", "tsne"];
+    let png = |k: &str| out.join(format!("figures/{k}-pointnetvlad-small.png"));
+    for k in kinds {
+        let img = image::open(png(k)).unwrap();
+        assert!(img.width() >= 300 && img.height() >= 300, "{k}");
+        assert!(std::fs::metadata(png(k)).unwrap().len() > 2_000, "{k}");
+        let svg = std::fs::read_to_string(png(k).with_extension("svg")).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("<text"), "{k}");
+    }
+    let before: Vec<Vec<u8>> = kinds
+        .iter()
+        .map(|k| std::fs::read(png(k)).unwrap())
+        .collect();
+    ccl::experiment::figures::report(&out, &device, true).unwrap();
+    let after: Vec<Vec<u8>> = kinds
+        .iter()
+        .map(|k| std::fs::read(png(k)).unwrap())
+        .collect();
+    assert!(before == after, "figures changed between two reports");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let step1 = format!("{:.1} ±", cells[0].recall_matrix[0][1]);
+    assert!(
+        md.contains("After the first step") && md.contains(&step1),
+        "{md}"
+    );
+    // A copy without checkpoints and with a cell missing reports what it has and names the
+    // rest; a results file of another format is refused.
+    let partial = tmp.path().join("partial");
+    std::fs::create_dir_all(&partial).unwrap();
+    std::fs::copy(out.join("config.toml"), partial.join("config.toml")).unwrap();
+    let mut json = json.clone();
+    json["cells"].as_array_mut().unwrap().remove(1);
+    std::fs::write(partial.join("results.json"), json.to_string()).unwrap();
+    let r = ccl::experiment::figures::report(&partial, &device, true).unwrap();
+    assert_eq!(r.missing_cells, ["incloud / pointnetvlad-small / seed 1"]);
+    assert!(
+        r.skipped.iter().any(|s| s.contains("no checkpoint")),
+        "{r:?}"
+    );
+    let md = std::fs::read_to_string(partial.join("report.md")).unwrap();
+    assert!(md.contains("## Missing") && md.contains("incloud / pointnetvlad-small / seed 1"));
+    assert!(partial
+        .join("figures/heatmap-pointnetvlad-small.png")
+        .is_file());
+    json.as_object_mut().unwrap().remove("format");
+    std::fs::write(partial.join("results.json"), json.to_string()).unwrap();
+    let e = ccl::experiment::figures::report(&partial, &device, true)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("results.json") && e.contains("format"), "{e}");
+
     // CCL killed mid-protocol (after step 2): resuming reloads its model, head and memory and
     // reaches the same final recall matrix as the uninterrupted run.
     for k in 2..4 {
@@ -240,6 +302,24 @@ fn unsupported_variants_and_bad_keys_are_refused() {
         (
             base.replace("kind = \"adam\"", "kind = \"adagrad\""),
             "adagrad",
+        ),
+        (
+            base.replace(
+                "distillation = \"distribution\"",
+                "distillation = \"distribution\"\nmomentum = 1.5",
+            ),
+            "variant `e`: training.contrastive.momentum must lie in [0, 1]",
+        ),
+        (
+            base.replace(
+                "distillation = \"distribution\"",
+                "distillation = \"distribution\"\ncontinual_negatives = 4",
+            ),
+            "variant `e`: training.contrastive.continual_negatives = 4 is below the batch",
+        ),
+        (
+            base.replace("seeds = [1]", "seeds = [1]\nsteps = 2"),
+            "`steps` does not apply",
         ),
     ];
     for (i, (text, needle)) in cases.iter().enumerate() {

@@ -198,7 +198,11 @@ impl TinyBag {
         } else {
             ("nav_msgs/msg/Odometry", "/odom")
         };
-        let definition = if self.tf { String::new() } else { odometry_schema() };
+        let definition = if self.tf {
+            String::new()
+        } else {
+            odometry_schema()
+        };
         let os = w
             .add_schema(pose_schema, "ros2msg", definition.as_bytes())
             .unwrap();

@@ -2,7 +2,7 @@
 //! variants, backbones, seeds and the training settings. A new variant is a table here, not code.
 
 use crate::error::{Error, IoContext, Result};
-use crate::learn::config::TrainingConfig;
+use crate::learn::config::{Negatives, TrainingConfig};
 pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
 use crate::sim::Preset;
 use serde::{Deserialize, Serialize};
@@ -26,9 +26,43 @@ pub struct Variant {
     /// Train once on every environment's data together (the upper bound of the methods table).
     #[serde(default)]
     pub joint: bool,
+    /// The key encoder's momentum for this variant (default: `training.contrastive`'s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub momentum: Option<f64>,
+    /// Negatives per query in the first step for this variant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub negatives: Option<Negatives>,
+    /// Negatives per query in later steps for this variant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continual_negatives: Option<Negatives>,
 }
 
 impl Variant {
+    /// The experiment's training settings with this variant's overrides applied.
+    pub fn training(&self, base: &TrainingConfig) -> TrainingConfig {
+        let mut t = base.clone();
+        if let Some(m) = self.momentum {
+            t.contrastive.momentum = m;
+        }
+        if let Some(n) = self.negatives {
+            t.contrastive.negatives = n;
+        }
+        if let Some(n) = self.continual_negatives {
+            t.contrastive.continual_negatives = n;
+        }
+        t
+    }
+
+    /// The variant without its overrides (they live in the effective training settings).
+    pub fn without_overrides(&self) -> Variant {
+        Variant {
+            momentum: None,
+            negatives: None,
+            continual_negatives: None,
+            ..self.clone()
+        }
+    }
+
     /// The parts of the learner this variant declares.
     pub fn strategy(&self) -> Strategy {
         Strategy {
@@ -67,6 +101,10 @@ pub struct Experiment {
     /// Clouds per batch when computing evaluation descriptors.
     #[serde(default = "default_eval_batch")]
     pub eval_batch: usize,
+    /// Train on only the first N environments of the protocol (every step is still tested
+    /// on all of them): 1 gives the cross-dataset generalisation table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
     pub training: TrainingConfig,
     #[serde(rename = "variant")]
     pub variants: Vec<Variant>,
@@ -84,6 +122,28 @@ impl Experiment {
         }
         e.validate().map_err(|m| Error::config(path, m))?;
         Ok(e)
+    }
+
+    /// The resolved experiment a results folder's `config.toml` records (protocol path as
+    /// given to the run), and the backend it ran on.
+    pub fn load_resolved(path: &Path) -> Result<(Experiment, String)> {
+        let text = std::fs::read_to_string(path).at(path)?;
+        let mut table: toml::Table =
+            toml::from_str(&text).map_err(|e| Error::config(path, e.message()))?;
+        let backend = match table.remove("backend") {
+            Some(toml::Value::String(b)) => b,
+            _ => {
+                return Err(Error::config(
+                    path,
+                    "no `backend` (not a results folder's config.toml)",
+                ))
+            }
+        };
+        let e: Experiment = table
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::config(path, e.message()))?;
+        e.validate().map_err(|m| Error::config(path, m))?;
+        Ok((e, backend))
     }
 
     pub fn validate(&self) -> std::result::Result<(), String> {
@@ -104,7 +164,47 @@ impl Experiment {
             v.strategy()
                 .validate()
                 .map_err(|m| format!("variant `{}`: {m}", v.name))?;
+            if v.joint && self.steps.is_some() {
+                return Err(format!(
+                    "variant `{}`: joint training has one step; `steps` does not apply",
+                    v.name
+                ));
+            }
+            v.training(&self.training)
+                .validate()
+                .map_err(|m| format!("variant `{}`: {m}", v.name))?;
+        }
+        if self.steps == Some(0) {
+            return Err("`steps` must be at least 1".into());
         }
         self.training.validate()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variant_overrides_replace_only_their_keys() {
+        let base: TrainingConfig = toml::from_str(
+            "epochs = 1\n[optimizer]\nkind = \"adam\"\nlearning_rate = 1e-3\nweight_decay = 0.0",
+        )
+        .unwrap();
+        let v: Variant = toml::from_str(
+            "name = \"m\"\nobjective = \"contrastive\"\nmomentum = 0.9\ncontinual_negatives = 100",
+        )
+        .unwrap();
+        let t = v.training(&base);
+        assert_eq!(t.contrastive.momentum, 0.9);
+        assert_eq!(t.contrastive.continual_negatives, Negatives::Count(100));
+        assert_eq!(t.contrastive.negatives, base.contrastive.negatives);
+        assert_eq!(t.contrastive.temperature, base.contrastive.temperature);
+        // Without overrides a variant serialises as before (committed fingerprints hold).
+        let plain = toml::to_string(&v.without_overrides()).unwrap();
+        assert!(
+            !plain.contains("momentum") && !plain.contains("negatives"),
+            "{plain}"
+        );
     }
 }

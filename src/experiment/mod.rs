@@ -2,5 +2,6 @@
 //! that executes them resumably, and the reports they write.
 
 pub mod config;
+pub mod figures;
 pub mod report;
 pub mod runner;

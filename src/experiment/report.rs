@@ -8,6 +8,9 @@ use crate::fsutil::write_atomic;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// Version of `results.json`; `ccl report` refuses other versions.
+pub const RESULTS_FORMAT: u64 = 1;
+
 /// One (variant, backbone, seed) run through the protocol.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CellResult {
@@ -117,7 +120,8 @@ pub fn write_reports(out: &Path, exp: &Experiment, cells: &[CellResult]) -> Resu
             .join(format!("{}__{}__s{}", c.variant, c.backbone, c.seed));
         write_atomic(&dir.join("recall_matrix.csv"), matrix_csv(c).as_bytes())?;
     }
-    let json = serde_json::json!({ "experiment": exp.name, "cells": cells });
+    let json =
+        serde_json::json!({ "format": RESULTS_FORMAT, "experiment": exp.name, "cells": cells });
     write_atomic(
         &out.join("results.json"),
         (serde_json::to_string_pretty(&json).unwrap() + "\n").as_bytes(),

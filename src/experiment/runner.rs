@@ -192,6 +192,7 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         .join(format!("{}__{}__s{}", variant.name, name, seed)),
                     log: &log,
                     progress: opts.progress,
+                    training: variant.training(&exp.training),
                     fingerprint: cell_fingerprint(
                         &exp,
                         variant,
@@ -254,6 +255,8 @@ struct CellContext<'a> {
     dir: PathBuf,
     log: &'a Log,
     progress: bool,
+    /// The experiment's training settings with the variant's overrides.
+    training: crate::learn::config::TrainingConfig,
     /// Everything that determines the cell's numbers (not its name), as `cell.toml`.
     fingerprint: String,
 }
@@ -278,7 +281,9 @@ fn cell_fingerprint(
         variant: &'a Variant,
         training: &'a crate::learn::config::TrainingConfig,
     }
-    let mut anonymous = variant.clone();
+    // `steps` is not part of it: the first k steps of a cell do not depend on how many follow,
+    // so a shorter run reuses a longer one's rows.
+    let mut anonymous = variant.without_overrides();
     anonymous.name = String::new();
     anonymous.description = String::new();
     // Relative to the working directory where it lies below it, so a clone elsewhere
@@ -296,7 +301,7 @@ fn cell_fingerprint(
         seed,
         eval_batch: exp.eval_batch,
         variant: &anonymous,
-        training: &exp.training,
+        training: &variant.training(&exp.training),
     })
     .expect("fingerprint serialises")
 }
@@ -394,7 +399,8 @@ fn cell_steps(c: &CellContext) -> Vec<String> {
     if c.variant.strategy().joint {
         vec!["joint".into()]
     } else {
-        c.envs.iter().map(|e| e.spec.name.clone()).collect()
+        let n = c.exp.steps.unwrap_or(c.envs.len());
+        c.envs.iter().take(n).map(|e| e.spec.name.clone()).collect()
     }
 }
 
@@ -456,13 +462,13 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             let backbone = init_backbone(entry, c.train_device, c.seed);
             (
                 Encoder::new(backbone, c.variant.projector, c.train_device),
-                MemoryBank::new(c.exp.training.memory.pairs),
+                MemoryBank::new(c.training.memory.pairs),
             )
         }
         k => {
             c.log.line(&format!("{label}: resuming after step {k}"));
             let memory = match strategy.memory {
-                Memory::None => MemoryBank::new(c.exp.training.memory.pairs),
+                Memory::None => MemoryBank::new(c.training.memory.pairs),
                 _ => MemoryBank::load(&step_files(&c.dir, k - 1).memory)?,
             };
             (load_encoder(c, k - 1)?, memory)
@@ -471,7 +477,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
     let mut learner = ContinualLearner::new(
         student,
         strategy,
-        c.exp.training.clone(),
+        c.training.clone(),
         entry.points,
         c.train_device,
     );
