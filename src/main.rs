@@ -429,9 +429,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let device = BackendKind::resolve(backend)?.device()?;
             let localizer = Localizer::new(&index, &checkpoint, &device)?;
-            let (mut n, mut descriptor_ms, mut search_ms) = (0usize, 0.0, 0.0);
+            let (mut n, mut prepare_ms, mut descriptor_ms, mut search_ms) = (0usize, 0.0, 0.0, 0.0);
             let mut show = |r: Localized| -> ccl::Result<()> {
                 n += 1;
+                prepare_ms += r.prepare_ms;
                 descriptor_ms += r.descriptor_ms;
                 search_ms += r.search_ms;
                 if json {
@@ -465,8 +466,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             if n > 0 {
                 eprintln!(
-                    "{n} queries against {} places: descriptor {:.1} ms, search {:.2} ms per scan",
+                    "{n} queries against {} places: reading and preprocessing {:.1} ms, descriptor {:.1} ms, search {:.2} ms per scan",
                     localizer.index.header.places.len(),
+                    prepare_ms / n as f64,
                     descriptor_ms / n as f64,
                     search_ms / n as f64
                 );

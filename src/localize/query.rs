@@ -25,6 +25,8 @@ pub struct Query {
     pub name: String,
     pub timestamp: Option<i64>,
     pub cloud: Cloud,
+    /// Reading, decoding and preprocessing the scan.
+    pub prepare_ms: f64,
 }
 
 /// One retrieved place.
@@ -43,6 +45,7 @@ pub struct Localized {
     pub query: String,
     pub timestamp: Option<i64>,
     pub matches: Vec<Match>,
+    pub prepare_ms: f64,
     pub descriptor_ms: f64,
     pub search_ms: f64,
 }
@@ -87,6 +90,7 @@ impl Localizer {
     /// A scan file in the index environment's layout: a MulRan `<ns>.bin` (float32 × 4,
     /// sensor frame) or a PointNetVLAD submap (float64 × 3, normalised).
     pub fn query_file(&self, path: &Path) -> Result<Query> {
+        let start = Instant::now();
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("");
         let timestamp = stem.parse::<i64>().ok();
         let cloud = match self.index.header.format {
@@ -112,6 +116,7 @@ impl Localizer {
             name: path.display().to_string(),
             timestamp,
             cloud,
+            prepare_ms: start.elapsed().as_secs_f64() * 1e3,
         })
     }
 
@@ -157,6 +162,7 @@ impl Localizer {
             query: query.name.clone(),
             timestamp: query.timestamp,
             matches,
+            prepare_ms: query.prepare_ms,
             descriptor_ms,
             search_ms: start.elapsed().as_secs_f64() * 1e3,
         }
@@ -187,6 +193,7 @@ impl Localizer {
             if m.channel != cloud.channel.id {
                 continue;
             }
+            let start = Instant::now();
             let bad = |e: String| {
                 Error::format(
                     bag,
@@ -204,6 +211,11 @@ impl Localizer {
                 name: format!("{}:{}@{ns}", bag.display(), cloud.channel.topic),
                 timestamp: Some(ns),
                 cloud: self.prepare_raw(&bag.display().to_string(), sequence, &xyz, ns)?,
+                prepare_ms: 0.0,
+            };
+            let query = Query {
+                prepare_ms: start.elapsed().as_secs_f64() * 1e3,
+                ..query
             };
             answer(self.localize(&query, top))?;
             n += 1;
