@@ -23,6 +23,26 @@ fn checkpoint_in(dir: &Path, name: &str) -> PathBuf {
     path
 }
 
+/// `ccl index build` of one run of an environment of the smoke benchmark.
+fn build_index(ckpt: &Path, environment: &str, run: &str, out: &Path) {
+    let protocol = common::smoke_protocol();
+    let (code, _, err) = common::ccl(&[
+        "index",
+        "build",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+        "--protocol",
+        protocol.to_str().unwrap(),
+        "--environment",
+        environment,
+        "--run",
+        run,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+}
+
 fn json_lines(stdout: &str) -> Vec<serde_json::Value> {
     stdout
         .lines()
@@ -63,21 +83,7 @@ fn held_out_scans_are_localised_at_the_evaluated_recall() {
         &env.test.runs[sessions[1].run],
     );
     let index = tmp.path().join("oxford.idx");
-    let (code, _, err) = common::ccl(&[
-        "index",
-        "build",
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-        "--protocol",
-        protocol_path.to_str().unwrap(),
-        "--environment",
-        "oxford",
-        "--run",
-        db_run,
-        "--out",
-        index.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    build_index(&ckpt, "oxford", db_run, &index);
 
     // The query run's scored queries (those with a true place in the database), as files.
     let root = protocol.root(&env.spec);
@@ -166,21 +172,7 @@ fn a_bag_of_an_indexed_drive_finds_its_own_scans_and_other_checkpoints_are_refus
     )
     .unwrap();
     let index = tmp.path().join("dcc.idx");
-    let (code, _, err) = common::ccl(&[
-        "index",
-        "build",
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-        "--protocol",
-        protocol_path.to_str().unwrap(),
-        "--environment",
-        "dcc",
-        "--run",
-        &seq,
-        "--out",
-        index.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    build_index(&ckpt, "dcc", &seq, &index);
     let (code, out, err) = common::ccl(&[
         "localize",
         "--index",

@@ -112,6 +112,32 @@ const MULRAN_KEYS: [&str; 6] = [
 ];
 
 impl EnvironmentSpec {
+    /// An environment with its format's published thresholds: PointNetVLAD layouts 25 m
+    /// correct, 10 m positive, 50 m non-negative; MulRan 10 / 10 / 20 m and single-session
+    /// evaluation excluding the last 90 s. Every other key at its default.
+    pub fn new(name: &str, format: Format, root: impl Into<PathBuf>) -> EnvironmentSpec {
+        let mulran = format == Format::Mulran;
+        EnvironmentSpec {
+            name: name.to_string(),
+            format,
+            root: root.into(),
+            threshold_m: if mulran { 10.0 } else { 25.0 },
+            positive_m: 10.0,
+            non_negative_m: Some(if mulran { 20.0 } else { 50.0 }),
+            layout: None,
+            training_runs: None,
+            test_runs: None,
+            test_regions: None,
+            test_only_groups: None,
+            training_sequences: None,
+            test_sequences: None,
+            exclude_recent_s: mulran.then_some(90.0),
+            scan_spacing_m: None,
+            preprocessing: None,
+            cache_dir: None,
+        }
+    }
+
     pub fn non_negative_m(&self) -> f64 {
         self.non_negative_m.unwrap_or(match self.format {
             Format::Pnv => 50.0,

@@ -338,7 +338,8 @@ fn update_protocol(opts: &IngestOptions, sequence: &str) -> Result<Protocol> {
         .position(|e| e.root == Path::new(".") && e.format == Format::Mulran)
     {
         Some(i) => protocol.environments.remove(i),
-        None => site_environment(&name),
+        // A recorded site is scored like MulRan: 10 m correct, 20 m non-negative, last 90 s out.
+        None => EnvironmentSpec::new(&name, Format::Mulran, "."),
     };
     let training = ours.training_sequences.get_or_insert_with(Vec::new);
     let test_is_fallback = ours.test_sequences.as_ref() == Some(training);
@@ -386,28 +387,4 @@ fn update_protocol(opts: &IngestOptions, sequence: &str) -> Result<Protocol> {
     protocol.environments.push(ours);
     // Validate what will be written.
     Protocol::parse(&protocol.to_toml(), &path)
-}
-
-/// A recorded site: MulRan's thresholds (10 m correct, 20 m non-negative), single-session
-/// evaluation with the last 90 s excluded.
-fn site_environment(name: &str) -> EnvironmentSpec {
-    EnvironmentSpec {
-        name: name.to_string(),
-        format: Format::Mulran,
-        root: PathBuf::from("."),
-        threshold_m: 10.0,
-        positive_m: 10.0,
-        non_negative_m: Some(20.0),
-        layout: None,
-        training_runs: None,
-        test_runs: None,
-        test_regions: None,
-        test_only_groups: None,
-        training_sequences: None,
-        test_sequences: None,
-        exclude_recent_s: Some(90.0),
-        scan_spacing_m: None,
-        preprocessing: None,
-        cache_dir: None,
-    }
 }

@@ -324,7 +324,7 @@ fn oxford(ctx: &Context, s: &PnvSizes, dir: &Path) -> Result<(EnvironmentSpec, u
             layout: Some(PnvLayout::Oxford),
             test_runs: Some(runs[..s.test_runs.min(runs.len())].to_vec()),
             test_regions: Some(regions),
-            ..pnv_spec(env, "oxford", 25.0)
+            ..EnvironmentSpec::new(env, Format::Pnv, "oxford")
         },
         count,
     ))
@@ -349,28 +349,6 @@ fn write_pnv_split(
         .collect::<Result<_>>()?;
     pnv::write_locations(&run_dir.join(layout.csv(split)), &rows)?;
     Ok(rows.len())
-}
-
-fn pnv_spec(name: &str, root: &str, threshold: f64) -> EnvironmentSpec {
-    EnvironmentSpec {
-        name: name.to_string(),
-        format: Format::Pnv,
-        root: PathBuf::from(root),
-        threshold_m: threshold,
-        positive_m: 10.0,
-        non_negative_m: Some(50.0),
-        layout: None,
-        training_runs: None,
-        test_runs: None,
-        test_regions: None,
-        test_only_groups: None,
-        training_sequences: None,
-        test_sequences: None,
-        exclude_recent_s: None,
-        scan_spacing_m: None,
-        preprocessing: None,
-        cache_dir: None,
-    }
 }
 
 /// In-house-like: three districts, Velodyne scans every 10 m (training) and 25 m (test).
@@ -458,7 +436,7 @@ fn inhouse(
             layout: Some(PnvLayout::Inhouse),
             test_regions: Some(regions),
             test_only_groups: Some(vec!["business".into()]),
-            ..pnv_spec(env, "inhouse_datasets", 25.0)
+            ..EnvironmentSpec::new(env, Format::Pnv, "inhouse_datasets")
         },
         count,
     ))
@@ -549,16 +527,9 @@ fn mulran_env(
     bar.finish_and_clear();
     Ok((
         EnvironmentSpec {
-            name: env.to_string(),
-            format: Format::Mulran,
-            root: PathBuf::from(env),
-            threshold_m: 10.0,
-            positive_m: 10.0,
-            non_negative_m: Some(20.0),
             training_sequences: Some(names[..1].to_vec()),
             test_sequences: Some(names[1..].to_vec()),
-            exclude_recent_s: Some(90.0),
-            ..pnv_spec(env, env, 10.0)
+            ..EnvironmentSpec::new(env, Format::Mulran, env)
         },
         count,
     ))
