@@ -444,3 +444,129 @@ fn truncated_and_corrupted_bags_never_panic() {
         }
     }
 }
+
+#[test]
+fn bags_of_the_reference_python_writer_ingest() {
+    // tests/fixtures/python_bags.py wrote these with the `mcap` and `mcap-ros2-support`
+    // packages (zstd and lz4 from their C libraries, float64 fields, NaN points, PoseStamped).
+    let tmp = tempfile::tempdir().unwrap();
+    for name in ["python-zstd", "python-lz4"] {
+        let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/fixtures/{name}.mcap"));
+        let out = tmp.path().join(name);
+        let r = ingest(&options(&bag, &out)).unwrap();
+        assert_eq!((r.scans, r.outside_poses, r.poses), (40, 0, 80), "{name}");
+        assert_eq!(
+            r.non_finite_points,
+            40 * 72,
+            "every 7th of 500 points is NaN"
+        );
+        let scan = mulran::read_scan(&mulran::scan_path(
+            &out.join(name),
+            1_700_000_000_100_000_000,
+        ))
+        .unwrap();
+        assert_eq!(scan.points.len(), 428);
+        let x = 10.0 * 0.05f64.cos() + 0.5;
+        assert!(
+            (scan.points[0][0] as f64 - x).abs() < 1e-5,
+            "{:?}",
+            scan.points[0]
+        );
+        let poses = mulran::read_poses(&out.join(name)).unwrap();
+        assert_eq!(poses[2].translation, [0.5, 0.0, 0.0]);
+    }
+}
+
+#[test]
+fn a_site_can_follow_a_protocol_as_its_next_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bag = tmp.path().join("drive.mcap");
+    std::fs::write(&bag, TinyBag::default().bytes(Compression::Zstd)).unwrap();
+    let out = tmp.path().join("site");
+    ingest(&IngestOptions {
+        after: Some(common::smoke_protocol()),
+        ..options(&bag, &out)
+    })
+    .unwrap();
+    let protocol = Protocol::load(&out.join("protocol.toml")).unwrap();
+    let names: Vec<&str> = protocol
+        .environments
+        .iter()
+        .map(|e| e.name.as_str())
+        .collect();
+    assert_eq!(names, ["oxford", "dcc", "riverside", "inhouse", "site"]);
+    // The earlier environments' roots point back at the benchmark from here.
+    let smoke = Protocol::load(&common::smoke_protocol()).unwrap();
+    for (e, s) in protocol.environments.iter().zip(&smoke.environments) {
+        assert_eq!(
+            protocol.root(e).canonicalize().unwrap(),
+            smoke.root(s).canonicalize().unwrap()
+        );
+        assert!(e.root.is_relative(), "{}", e.root.display());
+    }
+    // A second drive of the site, for testing, replaces the training drive as test sequence.
+    let bag2 = tmp.path().join("drive2.mcap");
+    std::fs::write(&bag2, TinyBag::default().bytes(Compression::Lz4)).unwrap();
+    ingest(&IngestOptions {
+        test: true,
+        ..options(&bag2, &out)
+    })
+    .unwrap();
+    let protocol = Protocol::load(&out.join("protocol.toml")).unwrap();
+    let site = protocol.environment("site").unwrap();
+    assert_eq!(
+        site.training_sequences.as_deref(),
+        Some(&["drive".to_string()][..])
+    );
+    assert_eq!(
+        site.test_sequences.as_deref(),
+        Some(&["drive2".to_string()][..])
+    );
+    assert_eq!(protocol.environments.len(), 5);
+}
+
+#[test]
+fn generate_format_mcap_writes_a_bag_per_drive() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("bench");
+    let (code, stdout, err) = common::ccl(&[
+        "generate",
+        "--preset",
+        "smoke",
+        "--out",
+        out.to_str().unwrap(),
+        "--format",
+        "mcap",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    for seq in [
+        "DCC01",
+        "DCC02",
+        "DCC03",
+        "Riverside01",
+        "Riverside02",
+        "Riverside03",
+    ] {
+        let bag = out.join("bags").join(format!("{seq}.mcap"));
+        assert!(stdout.contains(&bag.display().to_string()), "{stdout}");
+        let mut reader = ccl::ros::mcap::McapReader::open(&bag).unwrap();
+        let summary = reader.read_summary().unwrap().expect("an indexed bag");
+        let topics: Vec<&str> = summary
+            .channels
+            .values()
+            .map(|c| c.topic.as_str())
+            .collect();
+        assert_eq!(topics, ["/os_cloud_node/points", "/odom"]);
+        let counts = summary.message_counts.unwrap();
+        let scans = mulran::list_scans(
+            &out.join(if seq.starts_with("DCC") {
+                "dcc"
+            } else {
+                "riverside"
+            })
+            .join(seq),
+        )
+        .unwrap();
+        assert_eq!(counts[&0], scans.len() as u64, "{seq}");
+    }
+}
