@@ -368,10 +368,14 @@ fn update_protocol(opts: &IngestOptions, sequence: &str) -> Result<Protocol> {
             .environments
             .iter()
             .map(|e| {
-                let root = before.root(e);
-                let root = root.canonicalize().unwrap_or(root);
+                // Paths in a protocol are relative to its folder: rebase them onto ours.
+                let rebase = |p: &Path| {
+                    let p = before.base_dir.join(p);
+                    relative_path(&p.canonicalize().unwrap_or(p), &base)
+                };
                 EnvironmentSpec {
-                    root: relative_path(&root, &base),
+                    root: rebase(&e.root),
+                    cache_dir: e.cache_dir.as_deref().map(rebase),
                     ..e.clone()
                 }
             })
