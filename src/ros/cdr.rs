@@ -190,24 +190,19 @@ impl CdrWriter {
         self.buf.push(v as u8);
     }
 
+    /// An aligned primitive in the writer's byte order.
+    fn put<const N: usize>(&mut self, little: [u8; N], big: [u8; N]) {
+        self.align(N);
+        self.buf
+            .extend_from_slice(if self.little { &little } else { &big });
+    }
+
     pub fn u16(&mut self, v: u16) {
-        self.align(2);
-        let b = if self.little {
-            v.to_le_bytes()
-        } else {
-            v.to_be_bytes()
-        };
-        self.buf.extend_from_slice(&b);
+        self.put(v.to_le_bytes(), v.to_be_bytes());
     }
 
     pub fn u32(&mut self, v: u32) {
-        self.align(4);
-        let b = if self.little {
-            v.to_le_bytes()
-        } else {
-            v.to_be_bytes()
-        };
-        self.buf.extend_from_slice(&b);
+        self.put(v.to_le_bytes(), v.to_be_bytes());
     }
 
     pub fn i32(&mut self, v: i32) {
@@ -215,13 +210,7 @@ impl CdrWriter {
     }
 
     pub fn f64(&mut self, v: f64) {
-        self.align(8);
-        let b = if self.little {
-            v.to_le_bytes()
-        } else {
-            v.to_be_bytes()
-        };
-        self.buf.extend_from_slice(&b);
+        self.put(v.to_le_bytes(), v.to_be_bytes());
     }
 
     pub fn string(&mut self, v: &str) {
