@@ -478,50 +478,19 @@ mod tests {
     #[test]
     fn clouds_without_coordinates_or_with_bad_layouts_are_errors() {
         let data = vec![0u8; 24];
-        let no_z = cloud(
-            vec![
-                field("x", 0, datatype::FLOAT32),
-                field("y", 4, datatype::FLOAT32),
-            ],
-            12,
-            &data,
-            2,
-        );
-        let e = no_z.points().unwrap_err();
+        // x, y, z at 0, 4, `z_at` with x's datatype `x_type`, point_step 12; `points` points.
+        let xyz = |x_type, z_at, points| {
+            let mut fields = vec![field("x", 0, x_type), field("y", 4, datatype::FLOAT32)];
+            if let Some(z) = z_at {
+                fields.push(field("z", z, datatype::FLOAT32));
+            }
+            cloud(fields, 12, &data, points).points().unwrap_err()
+        };
+        let e = xyz(datatype::FLOAT32, None, 2);
         assert!(e.contains("no `z` field"), "{e}");
-        let int_x = cloud(
-            vec![
-                field("x", 0, datatype::INT32),
-                field("y", 4, datatype::FLOAT32),
-                field("z", 8, datatype::FLOAT32),
-            ],
-            12,
-            &data,
-            2,
-        );
-        assert!(int_x.points().unwrap_err().contains("FLOAT32"));
-        let overrun = cloud(
-            vec![
-                field("x", 0, datatype::FLOAT32),
-                field("y", 4, datatype::FLOAT32),
-                field("z", 10, datatype::FLOAT32),
-            ],
-            12,
-            &data,
-            2,
-        );
-        assert!(overrun.points().unwrap_err().contains("overruns"));
-        let short = cloud(
-            vec![
-                field("x", 0, datatype::FLOAT32),
-                field("y", 4, datatype::FLOAT32),
-                field("z", 8, datatype::FLOAT32),
-            ],
-            12,
-            &data,
-            3,
-        );
-        assert!(short.points().unwrap_err().contains("data bytes"));
+        assert!(xyz(datatype::INT32, Some(8), 2).contains("FLOAT32"));
+        assert!(xyz(datatype::FLOAT32, Some(10), 2).contains("overruns"));
+        assert!(xyz(datatype::FLOAT32, Some(8), 3).contains("data bytes"));
     }
 
     #[test]
