@@ -3,7 +3,7 @@
 //! a nanosecond timestamp followed by a row-major 3×4 [R | t] (no header).
 
 use crate::error::{Error, IoContext, Result};
-use crate::fsutil::write_atomic_with;
+use crate::fsutil::{write_atomic, write_atomic_with};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -51,15 +51,17 @@ pub fn read_scan(path: &Path) -> Result<RawScan> {
     Ok(RawScan { points, non_finite })
 }
 
+/// A scan's file content: little-endian float32 (x, y, z, intensity) per point.
+pub fn scan_bytes(points: &[[f32; 4]]) -> Vec<u8> {
+    points
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect()
+}
+
 pub fn write_scan(path: &Path, points: &[[f32; 4]]) -> Result<()> {
-    write_atomic_with(path, |w| {
-        for p in points {
-            for v in p {
-                w.write_all(&v.to_le_bytes())?;
-            }
-        }
-        Ok(())
-    })
+    write_atomic(path, &scan_bytes(points))
 }
 
 /// Lists the scan timestamps of a sequence, sorted.

@@ -175,7 +175,9 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
         opts.backend.name()
     ));
     let mut cells = vec![];
+    let fingerprint_protocol = cwd_relative(&protocol_path);
     for variant in &exp.variants {
+        let training = variant.training(&exp.training);
         for name in &exp.backbones {
             for &seed in &exp.seeds {
                 let ctx = CellContext {
@@ -192,13 +194,14 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         .join(format!("{}__{}__s{}", variant.name, name, seed)),
                     log: &log,
                     progress: opts.progress,
-                    training: variant.training(&exp.training),
+                    training: training.clone(),
                     fingerprint: cell_fingerprint(
                         &exp,
                         variant,
+                        &training,
                         name,
                         seed,
-                        &protocol_path,
+                        &fingerprint_protocol,
                         opts.backend,
                     ),
                 };
@@ -266,6 +269,7 @@ struct CellContext<'a> {
 fn cell_fingerprint(
     exp: &Experiment,
     variant: &Variant,
+    training: &crate::learn::config::TrainingConfig,
     backbone: &str,
     seed: u64,
     protocol: &Path,
@@ -286,24 +290,27 @@ fn cell_fingerprint(
     let mut anonymous = variant.without_overrides();
     anonymous.name = String::new();
     anonymous.description = String::new();
-    // Relative to the working directory where it lies below it, so a clone elsewhere
-    // recognises the committed cells.
-    let protocol = std::fs::canonicalize(protocol).unwrap_or_else(|_| protocol.to_path_buf());
-    let protocol = std::env::current_dir()
-        .and_then(std::fs::canonicalize)
-        .ok()
-        .and_then(|cwd| protocol.strip_prefix(cwd).ok().map(Path::to_path_buf))
-        .unwrap_or(protocol);
     toml::to_string_pretty(&Fingerprint {
-        protocol: &protocol,
+        protocol,
         backend: backend.name(),
         backbone,
         seed,
         eval_batch: exp.eval_batch,
         variant: &anonymous,
-        training: &variant.training(&exp.training),
+        training,
     })
     .expect("fingerprint serialises")
+}
+
+/// A protocol path relative to the working directory where it lies below it, so that a clone
+/// elsewhere recognises the committed cells' fingerprints.
+fn cwd_relative(protocol: &Path) -> PathBuf {
+    let protocol = std::fs::canonicalize(protocol).unwrap_or_else(|_| protocol.to_path_buf());
+    std::env::current_dir()
+        .and_then(std::fs::canonicalize)
+        .ok()
+        .and_then(|cwd| protocol.strip_prefix(cwd).ok().map(Path::to_path_buf))
+        .unwrap_or(protocol)
 }
 
 /// Finished steps in a cell folder of `total` steps: all of them when every row exists

@@ -8,11 +8,12 @@ use crate::data::pnv;
 use crate::data::preprocess::{prepare_scan, Cloud};
 use crate::data::protocol::Format;
 use crate::error::{Error, Result};
+use crate::eval::knn::select_best;
 use crate::eval::learned::describe;
 use crate::model::{backbone, checkpoint, Backbone};
 use crate::ros::mcap::{McapReader, Record};
 use crate::ros::messages::PointCloud2;
-use crate::ros::topics::{cloud_topic, discover, topics};
+use crate::ros::topics::{bag_topics, cloud_topic};
 use crate::sim::rng::{label, stream};
 use burn::tensor::Device;
 use serde::Serialize;
@@ -143,12 +144,8 @@ impl Localizer {
                 )
             })
             .collect();
-        let k = top.min(scored.len());
-        if k > 0 && k < scored.len() {
-            scored.select_nth_unstable_by(k - 1, |a, b| a.1.total_cmp(&b.1));
-        }
-        scored.truncate(k);
-        scored.sort_by(|a, b| a.1.total_cmp(&b.1));
+        // The evaluation's ranking: smallest distance first, ties by index.
+        select_best(&mut scored, top);
         let matches = scored
             .into_iter()
             .enumerate()
@@ -179,11 +176,7 @@ impl Localizer {
         mut answer: impl FnMut(Localized) -> Result<()>,
     ) -> Result<usize> {
         let mut reader = McapReader::open(bag)?;
-        let summary = reader.read_summary()?;
-        let all = match &summary {
-            Some(s) => topics(&s.channels, &s.schemas),
-            None => discover(bag)?,
-        };
+        let all = bag_topics(&mut reader, bag)?;
         let cloud = cloud_topic(bag, &all, topic)?;
         reader.only_channels(HashSet::from([cloud.channel.id]));
         let sequence = bag.file_stem().and_then(|s| s.to_str()).unwrap_or("");

@@ -7,10 +7,10 @@
 //! stream in memory (a few doubles per pose); scans outside the pose stream are dropped and
 //! counted. The staging folder is renamed into place only when everything succeeded.
 
-use super::mcap::{McapReader, Record, Summary};
+use super::mcap::{McapReader, Record};
 use super::messages::{decode_poses, MessageKind, PointCloud2};
 use super::pose::{pose_at, StampedPose};
-use super::topics::{choose, cloud_topic, discover, topics};
+use super::topics::{bag_topics, choose, cloud_topic};
 use crate::data::mulran::{self, Pose};
 use crate::data::protocol::{EnvironmentSpec, Format, Protocol};
 use crate::error::{Error, IoContext, Result};
@@ -76,16 +76,6 @@ impl Drop for Staging {
     }
 }
 
-fn write_scan_bin(path: &Path, points: &[[f32; 4]]) -> Result<()> {
-    let mut bytes = Vec::with_capacity(points.len() * 16);
-    for p in points {
-        for v in p {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    std::fs::write(path, bytes).at(path)
-}
-
 fn bar(progress: bool, bytes: u64) -> ProgressBar {
     if !progress {
         return ProgressBar::hidden();
@@ -127,11 +117,7 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
     }
 
     let mut reader = McapReader::open(bag)?;
-    let summary: Option<Summary> = reader.read_summary()?;
-    let topics = match &summary {
-        Some(s) => topics(&s.channels, &s.schemas),
-        None => discover(bag)?,
-    };
+    let topics = bag_topics(&mut reader, bag)?;
     let cloud = cloud_topic(bag, &topics, opts.cloud_topic.as_deref())?;
     let pose = choose(
         bag,
@@ -184,7 +170,9 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
                 m.log_time as i64
             };
             if scans.insert(ns, msg.header.frame_id.clone()).is_none() {
-                write_scan_bin(&mulran::scan_path(&staging.0, ns), &scan.points)?;
+                // Plain writes: the staging folder as a whole is renamed into place.
+                let path = mulran::scan_path(&staging.0, ns);
+                std::fs::write(&path, mulran::scan_bytes(&scan.points)).at(&path)?;
             }
         } else if m.channel == pose.channel.id {
             let decoded = decode_poses(pose_kind, &m.data)
@@ -239,10 +227,7 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
             ),
         ));
     }
-    let rows: Vec<Pose> = poses
-        .iter()
-        .map(|p| pose_at(std::slice::from_ref(p), p.ns).expect("a pose at its own time"))
-        .collect();
+    let rows: Vec<Pose> = poses.iter().map(StampedPose::to_pose).collect();
     mulran::write_poses(&staging.0.join("global_pose.csv"), &rows)?;
 
     let protocol = update_protocol(opts, &sequence)?;

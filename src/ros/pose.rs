@@ -12,6 +12,17 @@ pub struct StampedPose {
     pub rotation: [f64; 4],
 }
 
+impl StampedPose {
+    /// The pose as the MulRan layout stores it (rotation as a row-major matrix).
+    pub fn to_pose(&self) -> Pose {
+        Pose {
+            ns: self.ns,
+            rotation: quaternion_to_matrix(self.rotation),
+            translation: self.translation,
+        }
+    }
+}
+
 fn normalised(q: [f64; 4]) -> [f64; 4] {
     let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
     if n > 0.0 && n.is_finite() {
@@ -98,22 +109,20 @@ fn slerp(a: [f64; 4], b: [f64; 4], t: f64) -> [f64; 4] {
 /// the stream.
 pub fn pose_at(poses: &[StampedPose], ns: i64) -> Option<Pose> {
     let i = poses.partition_point(|p| p.ns < ns);
-    let (translation, rotation) = if i < poses.len() && poses[i].ns == ns {
-        (poses[i].translation, poses[i].rotation)
-    } else if i == 0 || i == poses.len() {
+    if i < poses.len() && poses[i].ns == ns {
+        return Some(poses[i].to_pose());
+    }
+    if i == 0 || i == poses.len() {
         return None;
-    } else {
-        let (a, b) = (&poses[i - 1], &poses[i]);
-        let t = (ns - a.ns) as f64 / (b.ns - a.ns) as f64;
-        (
-            std::array::from_fn(|k| a.translation[k] + t * (b.translation[k] - a.translation[k])),
-            slerp(a.rotation, b.rotation, t),
-        )
-    };
+    }
+    let (a, b) = (&poses[i - 1], &poses[i]);
+    let t = (ns - a.ns) as f64 / (b.ns - a.ns) as f64;
     Some(Pose {
         ns,
-        rotation: quaternion_to_matrix(rotation),
-        translation,
+        rotation: quaternion_to_matrix(slerp(a.rotation, b.rotation, t)),
+        translation: std::array::from_fn(|k| {
+            a.translation[k] + t * (b.translation[k] - a.translation[k])
+        }),
     })
 }
 

@@ -37,8 +37,17 @@ pub fn topics(
         .collect()
 }
 
+/// The topics of the bag `reader` reads: from its summary, or from a pass over the data when
+/// it has none. Leaves `reader` where it was, with its summary's chunk index loaded.
+pub fn bag_topics(reader: &mut McapReader, bag: &Path) -> Result<BTreeMap<u16, Topic>> {
+    match reader.read_summary()? {
+        Some(s) => Ok(topics(&s.channels, &s.schemas)),
+        None => discover(bag),
+    }
+}
+
 /// Schemas and channels of a bag without a summary, from a pass over its data.
-pub fn discover(bag: &Path) -> Result<BTreeMap<u16, Topic>> {
+fn discover(bag: &Path) -> Result<BTreeMap<u16, Topic>> {
     let mut reader = McapReader::open(bag)?;
     let (mut channels, mut schemas) = (BTreeMap::new(), BTreeMap::new());
     while let Some(record) = reader.next_record()? {
