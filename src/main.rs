@@ -44,6 +44,9 @@ enum Command {
         /// `mcap` also writes every MulRan-layout drive as a ROS 2 bag under <out>/bags.
         #[arg(long, value_enum, default_value = "native")]
         format: GenerateFormat,
+        /// Switch a realism mechanism off (repeatable), for the benchmark ablation.
+        #[arg(long = "without", value_enum)]
+        without: Vec<ccl::sim::Mechanism>,
     },
     /// Read a robot recording into an environment.
     Ingest {
@@ -87,8 +90,11 @@ enum Command {
     Run {
         experiment: PathBuf,
         /// Run on this synthetic preset instead of the experiment's benchmark.
-        #[arg(long, value_enum)]
+        #[arg(long, value_enum, conflicts_with = "protocol")]
         preset: Option<Preset>,
+        /// Run on this protocol file instead of the experiment's benchmark.
+        #[arg(long)]
+        protocol: Option<PathBuf>,
         #[arg(long, value_enum)]
         backend: Option<BackendKind>,
         /// Output folder (default results/<experiment name>).
@@ -302,6 +308,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             points,
             format,
+            without,
         } => {
             let report = generate(&GenerateOptions {
                 preset,
@@ -309,6 +316,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 points,
                 progress: true,
+                realism: ccl::sim::Realism::without(&without),
             })?;
             for (name, n) in &report.environments {
                 println!("{name:<10} {n:>6} clouds");
@@ -519,6 +527,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run {
             experiment,
             preset,
+            protocol,
             backend,
             out,
             backbones,
@@ -528,16 +537,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 backbones,
                 seeds,
                 preset,
+                protocol,
                 backend: BackendKind::resolve(backend)?,
                 out,
                 data_root: PathBuf::from("data"),
                 progress: true,
             };
             let (dir, _) = ccl::experiment::runner::run(&experiment, &opts)?;
+            // The figures too, so a finished run leaves its whole report.
+            let device = opts.backend.device()?;
+            let report = ccl::experiment::figures::report(&dir, &device, true)?;
+            for s in &report.skipped {
+                eprintln!("note: {s}");
+            }
             print!(
                 "{}",
                 std::fs::read_to_string(dir.join("table.md")).unwrap_or_default()
             );
+            println!("report: {}", dir.join("report.md").display());
         }
         Command::Model { command } => match command {
             ModelCommand::Summary { name } => {

@@ -39,6 +39,7 @@ fn same_seed_gives_byte_identical_output() {
             seed,
             points: 512,
             progress: false,
+            realism: ccl::sim::Realism::full(),
         })
         .unwrap()
     };
@@ -57,6 +58,7 @@ fn same_seed_gives_byte_identical_output() {
         seed: 4,
         points: 0,
         progress: false,
+        realism: ccl::sim::Realism::full(),
     });
     assert!(bad.is_err());
     assert_eq!(hash_tree(&dir.path().join("a")), a);
@@ -126,6 +128,82 @@ fn smoke_benchmark_loads_in_every_format() {
         90.0,
     );
     assert!(r.revisits >= 10, "{} revisits", r.revisits);
+
+    // The validation split: held-out runs and sequences, their own queries, and training
+    // that avoids the validation regions.
+    let held = load_all(&p, LoadParts::VALIDATION).unwrap();
+    for (env, spec) in held.iter().zip(&p.environments) {
+        assert!(env.validation.len() >= 5, "{}", spec.name);
+        assert!(env.test.is_empty(), "a sweep never loads the test sets");
+        for run in &env.validation.runs {
+            assert!(!env.training.runs.contains(run) && !envs[0].test.runs.contains(run));
+        }
+        if let Some(regions) = &spec.validation_regions {
+            assert!(!regions.is_empty());
+            for (s, run) in env
+                .training
+                .scans
+                .iter()
+                .map(|s| (s, &env.training.runs[s.run]))
+            {
+                assert!(!regions
+                    .iter()
+                    .any(|r| r.contains(run, s.position[0], s.position[1])));
+            }
+        }
+    }
+}
+
+#[test]
+fn an_environment_with_nothing_to_score_is_an_error() {
+    let text = std::fs::read_to_string(smoke_protocol()).unwrap();
+    // No scan of a DCC test sequence is ten hours older than another.
+    let path = smoke().join("bench/never.toml");
+    std::fs::write(
+        &path,
+        text.replacen("exclude_recent_s = 90.0", "exclude_recent_s = 36000.0", 1),
+    )
+    .unwrap();
+    let p = Protocol::load(&path).unwrap();
+    let e = load_all(&p, LoadParts::TEST).unwrap_err().to_string();
+    assert!(
+        e.contains("never.toml")
+            && e.contains("environment `dcc`: nothing to score in its test set"),
+        "{e}"
+    );
+    let (code, _, stderr) = ccl(&[
+        "eval",
+        path.to_str().unwrap(),
+        "--descriptor",
+        "scancontext",
+    ]);
+    assert_eq!(code, 1);
+    assert!(
+        stderr.contains("nothing to score") && stderr.lines().count() == 1,
+        "{stderr}"
+    );
+}
+
+#[test]
+fn every_seed_gives_a_benchmark_with_something_to_score() {
+    // Generation checks every held-out set as it writes it; loading checks again.
+    let dir = tempfile::tempdir().unwrap();
+    for seed in [21u64, 22, 23] {
+        let out = dir.path().join(format!("s{seed}"));
+        ccl::sim::generate(&ccl::sim::GenerateOptions {
+            preset: ccl::sim::Preset::Smoke,
+            out: out.clone(),
+            seed,
+            points: 256,
+            progress: false,
+            realism: ccl::sim::Realism::full(),
+        })
+        .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let p = Protocol::load(&out.join("protocol.toml")).unwrap();
+        for parts in [LoadParts::TEST, LoadParts::VALIDATION] {
+            load_all(&p, parts).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        }
+    }
 }
 
 #[test]

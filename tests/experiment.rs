@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 fn options(tmp: &Path, out: &str) -> RunOptions {
     RunOptions {
         preset: None,
+        protocol: None,
         backend: BackendKind::Flex,
         out: Some(tmp.join(out)),
         data_root: tmp.join("data"),
@@ -359,5 +360,137 @@ fn every_shipped_experiment_file_is_valid() {
             .iter()
             .all(|n| names.iter().any(|m| m == n)),
         "{names:?}"
+    );
+}
+
+#[test]
+fn transfer_matrix_sweep_and_benchmark_identity_on_the_smoke_preset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The shipped transfer-matrix experiment, on the smoke preset, one backbone and seed.
+    let mut opts = options(tmp.path(), "transfer");
+    opts.preset = Some(ccl::sim::Preset::Smoke);
+    opts.backbones = vec!["pointnetvlad-small".into()];
+    opts.seeds = vec![1];
+    let generalization = root.join("experiments/generalization.toml");
+    let (out, cells) = run(&generalization, &opts).unwrap();
+    for variant in ["original", "ours"] {
+        let rows: Vec<&str> = cells
+            .iter()
+            .filter(|c| c.variant == variant)
+            .map(|c| c.trained_on.as_deref().unwrap())
+            .collect();
+        assert_eq!(rows, ["none", "oxford", "dcc", "riverside", "inhouse"]);
+    }
+    assert!(cells.iter().all(|c| c.recall_matrix.len() == 1));
+    // The untrained row does not depend on the objective: the second variant copies it.
+    let untrained: Vec<&Vec<Vec<f64>>> = cells
+        .iter()
+        .filter(|c| c.trained_on.as_deref() == Some("none"))
+        .map(|c| &c.recall_matrix)
+        .collect();
+    assert_eq!(untrained[0], untrained[1]);
+    assert!(out
+        .join("cells/original__pointnetvlad-small__s1__on-dcc/row0.json")
+        .is_file());
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let benchmark = json["benchmark"].as_str().unwrap().to_string();
+    assert!(
+        benchmark.starts_with("ccl-synthetic v") && benchmark.contains("smoke"),
+        "{benchmark}"
+    );
+    assert_eq!(json["cells"][0]["trained_on"], "none");
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(
+        table.contains("| untrained |") && table.contains("Off-diagonal R@1"),
+        "{table}"
+    );
+    let device = BackendKind::Flex.device().unwrap();
+    ccl::experiment::figures::report(&out, &device, false).unwrap();
+    assert!(out
+        .join("figures/transfer-pointnetvlad-small.png")
+        .is_file());
+
+    // Results of another benchmark never join this folder, and nothing in it changes.
+    let mut other = json.clone();
+    other["benchmark"] = serde_json::Value::String("ccl-synthetic v1 demo seed 1".into());
+    let before = other.to_string();
+    std::fs::write(out.join("results.json"), &before).unwrap();
+    let e = run(&generalization, &opts).unwrap_err().to_string();
+    assert!(
+        e.contains("results.json") && e.contains("v1 demo") && e.contains(&benchmark),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("results.json")).unwrap(),
+        before
+    );
+
+    // A sweep: every grid point, scored on the validation split only.
+    let sweep = tmp.path().join("sweep.toml");
+    std::fs::write(
+        &sweep,
+        r#"name = "sweep"
+preset = "smoke"
+backbones = ["pointnetvlad-small"]
+[sweep]
+learning_rate = [1e-3, 1e-4]
+epochs = [1]
+[training]
+epochs = 1
+pairs_per_batch = 8
+[training.optimizer]
+kind = "adam"
+learning_rate = 1e-3
+weight_decay = 1e-3
+[[variant]]
+name = "a"
+"#,
+    )
+    .unwrap();
+    let (sweep_out, sweep_cells) = run(&sweep, &options(tmp.path(), "sweep")).unwrap();
+    let names: Vec<&str> = sweep_cells.iter().map(|c| c.variant.as_str()).collect();
+    assert_eq!(names, ["a lr=1e-3,epochs=1", "a lr=1e-4,epochs=1"]);
+    let fingerprint = std::fs::read_to_string(
+        sweep_out.join("cells/a lr=1e-3,epochs=1__pointnetvlad-small__s1/cell.toml"),
+    )
+    .unwrap();
+    assert!(
+        fingerprint.contains("scored_on = \"validation\""),
+        "{fingerprint}"
+    );
+    let table = std::fs::read_to_string(sweep_out.join("table.md")).unwrap();
+    assert!(
+        table.contains("## Sweep, pointnetvlad-small") && table.contains("chosen"),
+        "{table}"
+    );
+
+    // Without a validation split a sweep is refused, naming the protocol and the keys.
+    let data = tmp.path().join("data/smoke");
+    let text = std::fs::read_to_string(data.join("protocol.toml")).unwrap();
+    let stripped: String = text
+        .lines()
+        .filter(|l| !l.starts_with("validation_sequences"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(data.join("plain.toml"), stripped).unwrap();
+    let on_plain = tmp.path().join("sweep-plain.toml");
+    std::fs::write(
+        &on_plain,
+        std::fs::read_to_string(&sweep).unwrap().replace(
+            "preset = \"smoke\"",
+            &format!("protocol = \"{}\"", data.join("plain.toml").display()),
+        ),
+    )
+    .unwrap();
+    let e = run(&on_plain, &options(tmp.path(), "plain"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("plain.toml")
+            && e.contains("no validation split")
+            && e.contains("validation_sequences"),
+        "{e}"
     );
 }

@@ -197,6 +197,8 @@ root = "m"
 threshold_m = 10.0
 training_sequences = ["S01"]
 test_sequences = ["S01"]
+# One scan survives: with no exclusion window it is its own revisit, so the test set scores.
+exclude_recent_s = 0.0
 "#;
     let path = dir.path().join("protocol.toml");
     std::fs::write(&path, text).unwrap();

@@ -10,6 +10,7 @@ use super::pnv::{self, Split};
 use super::preprocess::{prepare_scan, Cloud, ScanPreprocessing};
 use super::protocol::{EnvironmentSpec, Format, Protocol};
 use crate::error::{Error, Result};
+use crate::eval::recall::{revisits, scorable_pairs};
 use crate::fsutil::write_atomic_with;
 use crate::sim::rng::{label, mix, stream};
 use rayon::prelude::*;
@@ -162,6 +163,9 @@ pub struct Environment {
     pub training: ScanSet,
     pub test: ScanSet,
     pub eval: EvalProtocol,
+    /// The held-out validation split (empty when the protocol names none or it was not loaded).
+    pub validation: ScanSet,
+    pub validation_eval: EvalProtocol,
     pub warnings: LoadWarnings,
 }
 
@@ -170,17 +174,93 @@ pub struct Environment {
 pub struct LoadParts {
     pub training: bool,
     pub test: bool,
+    pub validation: bool,
 }
 
 impl LoadParts {
     pub const ALL: LoadParts = LoadParts {
         training: true,
         test: true,
+        validation: false,
     };
     pub const TEST: LoadParts = LoadParts {
         training: false,
         test: true,
+        validation: false,
     };
+    /// Training and validation data, for a sweep that must not see the test sets.
+    pub const VALIDATION: LoadParts = LoadParts {
+        training: true,
+        test: false,
+        validation: true,
+    };
+}
+
+/// Which held-out split scores a model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeldOut {
+    Test,
+    Validation,
+}
+
+impl Environment {
+    /// The scans and evaluation protocol of `split`.
+    pub fn held_out(&self, split: HeldOut) -> (&ScanSet, &EvalProtocol) {
+        match split {
+            HeldOut::Test => (&self.test, &self.eval),
+            HeldOut::Validation => (&self.validation, &self.validation_eval),
+        }
+    }
+}
+
+/// Refuses a held-out set with nothing to score: a table would show 0.0 for it.
+fn check_scorable(
+    protocol: &Protocol,
+    env: &str,
+    what: &str,
+    set: &ScanSet,
+    eval: &EvalProtocol,
+) -> Result<()> {
+    let positions = set.positions();
+    let reason = match eval {
+        EvalProtocol::MultiSession {
+            threshold_m,
+            sessions,
+        } => {
+            let pairs = scorable_pairs(&positions, sessions, *threshold_m);
+            if pairs.iter().any(|p| p.2 > 0) {
+                return Ok(());
+            }
+            if pairs.is_empty() {
+                format!(
+                    "fewer than two {what} runs in any group, so no (database, query) pair of runs"
+                )
+            } else {
+                format!(
+                    "no {what} query has a true neighbour within {threshold_m} m in another run of its group"
+                )
+            }
+        }
+        EvalProtocol::SingleSession {
+            threshold_m,
+            exclude_recent_s,
+            sequences,
+        } => {
+            let seconds: Vec<f64> = set.scans.iter().map(|s| s.seconds).collect();
+            if sequences.iter().any(|seq| {
+                !revisits(&positions, &seconds, seq, *threshold_m, *exclude_recent_s).is_empty()
+            }) {
+                return Ok(());
+            }
+            format!(
+                "no {what} scan has a scan at least {exclude_recent_s} s older within {threshold_m} m (no revisit to score)"
+            )
+        }
+    };
+    Err(Error::config(
+        &protocol.path,
+        format!("environment `{env}`: nothing to score in its {what} set: {reason}"),
+    ))
 }
 
 impl Environment {
@@ -200,10 +280,32 @@ impl Environment {
                 ),
             ));
         }
-        match spec.format {
+        let env = match spec.format {
             Format::Pnv => load_pnv(protocol, spec, &root, parts),
             Format::Mulran => load_mulran(protocol, spec, &root, parts),
+        }?;
+        if parts.test {
+            check_scorable(protocol, &spec.name, "test", &env.test, &env.eval)?;
         }
+        if parts.validation {
+            if !spec.has_validation() {
+                return Err(Error::config(
+                    &protocol.path,
+                    format!(
+                        "environment `{}`: no validation split (`validation_runs` or `validation_sequences`)",
+                        spec.name
+                    ),
+                ));
+            }
+            check_scorable(
+                protocol,
+                &spec.name,
+                "validation",
+                &env.validation,
+                &env.validation_eval,
+            )?;
+        }
+        Ok(env)
     }
 }
 
@@ -238,58 +340,87 @@ fn load_pnv(
         }
         Ok(runs.clone())
     };
+    let validation_runs = check(&spec.validation_runs)?.unwrap_or_default();
+    let held_out = |r: &String| validation_runs.contains(r);
     let training_runs = check(&spec.training_runs)?.unwrap_or_else(|| {
         all_runs
             .iter()
-            .filter(|r| !test_only.iter().any(|g| pnv::run_group(r) == g))
+            .filter(|r| !test_only.iter().any(|g| pnv::run_group(r) == g) && !held_out(r))
             .cloned()
             .collect()
     });
-    let test_runs = check(&spec.test_runs)?.unwrap_or_else(|| all_runs.clone());
+    let test_runs = check(&spec.test_runs)?
+        .unwrap_or_else(|| all_runs.iter().filter(|r| !held_out(r)).cloned().collect());
+    let validation_regions = spec.validation_regions.clone().unwrap_or_default();
     let in_region = |run: &str, n: f64, e: f64| regions.iter().any(|r| r.contains(run, n, e));
+    let in_validation_region =
+        |run: &str, n: f64, e: f64| validation_regions.iter().any(|r| r.contains(run, n, e));
 
     let mut training = ScanSet::default();
     if parts.training {
         for run in &training_runs {
             let entries: Vec<_> = pnv::read_locations(root, run, layout, Split::Training)?
                 .into_iter()
-                .filter(|e| !in_region(run, e.northing, e.easting))
+                .filter(|e| {
+                    !in_region(run, e.northing, e.easting)
+                        && !in_validation_region(run, e.northing, e.easting)
+                })
                 .collect();
             append_pnv(&mut training, run, entries, protocol.points)?;
         }
     }
-    let mut test = ScanSet::default();
-    let mut sessions = vec![];
-    if parts.test {
-        for run in &test_runs {
+    // Sessions of a held-out set: every submap of a run is in the database, those that
+    // `is_query` accepts are its queries.
+    let sessions = |runs: &[String], is_query: &dyn Fn(&str, f64, f64) -> bool| {
+        let mut set = ScanSet::default();
+        let mut sessions = vec![];
+        for run in runs {
             let entries = pnv::read_locations(root, run, layout, Split::Test)?;
-            let start = test.len();
-            let group = pnv::run_group(run).to_string();
-            let all_test = test_only.contains(&group);
+            let start = set.len();
             let queries = entries
                 .iter()
                 .enumerate()
-                .filter(|(_, e)| all_test || in_region(run, e.northing, e.easting))
+                .filter(|(_, e)| is_query(run, e.northing, e.easting))
                 .map(|(i, _)| start + i)
                 .collect();
             let n = entries.len();
-            append_pnv(&mut test, run, entries, protocol.points)?;
+            append_pnv(&mut set, run, entries, protocol.points)?;
             sessions.push(Session {
-                run: test.runs.len() - 1,
-                group,
+                run: set.runs.len() - 1,
+                group: pnv::run_group(run).to_string(),
                 database: (start..start + n).collect(),
                 queries,
             });
         }
-    }
+        Result::Ok((
+            set,
+            EvalProtocol::MultiSession {
+                threshold_m: spec.threshold_m,
+                sessions,
+            },
+        ))
+    };
+    let (test, eval) = if parts.test {
+        sessions(&test_runs, &|run, n, e| {
+            test_only.iter().any(|g| pnv::run_group(run) == g) || in_region(run, n, e)
+        })?
+    } else {
+        sessions(&[], &|_, _, _| false)?
+    };
+    let (validation, validation_eval) = if parts.validation {
+        sessions(&validation_runs, &|run, n, e| {
+            validation_regions.is_empty() || in_validation_region(run, n, e)
+        })?
+    } else {
+        sessions(&[], &|_, _, _| false)?
+    };
     Ok(Environment {
         spec: spec.clone(),
         training,
         test,
-        eval: EvalProtocol::MultiSession {
-            threshold_m: spec.threshold_m,
-            sessions,
-        },
+        eval,
+        validation,
+        validation_eval,
         warnings: LoadWarnings::default(),
     })
 }
@@ -366,15 +497,23 @@ fn load_mulran(
     } else {
         (ScanSet::default(), vec![])
     };
+    let (validation, validation_sequences) = if parts.validation {
+        load(spec.validation_sequences.as_deref().unwrap_or_default())?
+    } else {
+        (ScanSet::default(), vec![])
+    };
+    let single = |sequences| EvalProtocol::SingleSession {
+        threshold_m: spec.threshold_m,
+        exclude_recent_s: spec.exclude_recent_s(),
+        sequences,
+    };
     Ok(Environment {
         spec: spec.clone(),
         training,
         test,
-        eval: EvalProtocol::SingleSession {
-            threshold_m: spec.threshold_m,
-            exclude_recent_s: spec.exclude_recent_s(),
-            sequences,
-        },
+        eval: single(sequences),
+        validation,
+        validation_eval: single(validation_sequences),
         warnings,
     })
 }

@@ -28,6 +28,9 @@ pub struct Protocol {
     /// Points per cloud after preprocessing.
     #[serde(default = "default_points")]
     pub points: usize,
+    /// What generated this benchmark (the synthetic generator writes it; absent for real data).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub benchmark: Option<BenchmarkId>,
     #[serde(rename = "environment")]
     pub environments: Vec<EnvironmentSpec>,
     /// Folder of the protocol file; relative roots are resolved against it.
@@ -39,6 +42,36 @@ pub struct Protocol {
 
 fn default_points() -> usize {
     4096
+}
+
+/// The identity of a generated benchmark: results made on different identities never mix.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BenchmarkId {
+    pub generator: String,
+    /// The generator's version: any change to what it writes bumps it.
+    pub version: u32,
+    pub preset: String,
+    pub seed: u64,
+    pub points: usize,
+    /// Realism mechanisms that were switched off.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub without: Vec<crate::sim::realism::Mechanism>,
+}
+
+impl std::fmt::Display for BenchmarkId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} v{} {} seed {} ({} points",
+            self.generator, self.version, self.preset, self.seed, self.points
+        )?;
+        if !self.without.is_empty() {
+            let names: Vec<&str> = self.without.iter().map(|m| m.name()).collect();
+            write!(f, ", without {}", names.join(", "))?;
+        }
+        write!(f, ")")
+    }
 }
 
 fn default_positive() -> f64 {
@@ -76,12 +109,22 @@ pub struct EnvironmentSpec {
     /// Groups (run-name prefixes) entirely used for testing (default: in-house `business`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub test_only_groups: Option<Vec<String>>,
+    /// Runs held out for choosing hyper-parameters: neither trained on nor tested.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_runs: Option<Vec<String>>,
+    /// Validation queries lie in these regions, which training excludes like test regions
+    /// (default: every submap of a validation run is a query).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_regions: Option<Vec<TestRegion>>,
 
     // --- MulRan layout ---
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub training_sequences: Option<Vec<String>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub test_sequences: Option<Vec<String>>,
+    /// Sequences held out for choosing hyper-parameters (scored single-session).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_sequences: Option<Vec<String>>,
     /// Single-session protocol: candidates must be at least this much older than the query.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exclude_recent_s: Option<f64>,
@@ -95,16 +138,19 @@ pub struct EnvironmentSpec {
     pub cache_dir: Option<PathBuf>,
 }
 
-const PNV_KEYS: [&str; 5] = [
+const PNV_KEYS: [&str; 7] = [
     "layout",
     "training_runs",
     "test_runs",
     "test_regions",
     "test_only_groups",
+    "validation_runs",
+    "validation_regions",
 ];
-const MULRAN_KEYS: [&str; 6] = [
+const MULRAN_KEYS: [&str; 7] = [
     "training_sequences",
     "test_sequences",
+    "validation_sequences",
     "exclude_recent_s",
     "scan_spacing_m",
     "preprocessing",
@@ -129,8 +175,11 @@ impl EnvironmentSpec {
             test_runs: None,
             test_regions: None,
             test_only_groups: None,
+            validation_runs: None,
+            validation_regions: None,
             training_sequences: None,
             test_sequences: None,
+            validation_sequences: None,
             exclude_recent_s: mulran.then_some(90.0),
             scan_spacing_m: None,
             preprocessing: None,
@@ -160,8 +209,11 @@ impl EnvironmentSpec {
             self.test_runs.is_some(),
             self.test_regions.is_some(),
             self.test_only_groups.is_some(),
+            self.validation_runs.is_some(),
+            self.validation_regions.is_some(),
             self.training_sequences.is_some(),
             self.test_sequences.is_some(),
+            self.validation_sequences.is_some(),
             self.exclude_recent_s.is_some(),
             self.scan_spacing_m.is_some(),
             self.preprocessing.is_some(),
@@ -214,6 +266,7 @@ impl EnvironmentSpec {
                 }
             }
         }
+        self.check_validation_overlap()?;
         for (key, v) in [
             ("threshold_m", self.threshold_m),
             ("positive_m", self.positive_m),
@@ -233,6 +286,53 @@ impl EnvironmentSpec {
                 self.non_negative_m(),
                 self.positive_m
             ));
+        }
+        Ok(())
+    }
+}
+
+impl EnvironmentSpec {
+    /// Whether the environment holds out a validation split.
+    pub fn has_validation(&self) -> bool {
+        self.validation_runs.as_ref().is_some_and(|v| !v.is_empty())
+            || self
+                .validation_sequences
+                .as_ref()
+                .is_some_and(|v| !v.is_empty())
+    }
+
+    /// Validation data must be neither training nor test data.
+    fn check_validation_overlap(&self) -> std::result::Result<(), String> {
+        let lists = [
+            (
+                "validation_runs",
+                &self.validation_runs,
+                [
+                    ("training_runs", &self.training_runs),
+                    ("test_runs", &self.test_runs),
+                ],
+            ),
+            (
+                "validation_sequences",
+                &self.validation_sequences,
+                [
+                    ("training_sequences", &self.training_sequences),
+                    ("test_sequences", &self.test_sequences),
+                ],
+            ),
+        ];
+        for (key, validation, others) in lists {
+            let Some(validation) = validation else {
+                continue;
+            };
+            for (other_key, other) in others {
+                if let Some(shared) = other.iter().flatten().find(|r| validation.contains(r)) {
+                    return Err(format!(
+                        "environment `{}`: `{key}` and `{other_key}` both list `{shared}`; validation data must be neither training nor test data",
+                        self.name
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -344,6 +444,35 @@ test_sequences = ["DCC02"]
         assert_eq!(p.root(&p.environments[1]), Path::new("/x/dcc"));
         let again = Protocol::parse(&p.to_toml(), Path::new("/x/protocol.toml")).unwrap();
         assert_eq!(again.environments.len(), 2);
+    }
+
+    #[test]
+    fn validation_data_may_not_be_training_or_test_data() {
+        let ok = OK.replace(
+            "test_sequences = [\"DCC02\"]",
+            "test_sequences = [\"DCC02\"]\nvalidation_sequences = [\"DCC04\"]",
+        );
+        assert!(Protocol::parse(&ok, Path::new("p.toml"))
+            .unwrap()
+            .environments[1]
+            .has_validation());
+        for (from, to, key) in [
+            (
+                "test_sequences = [\"DCC02\"]",
+                "test_sequences = [\"DCC02\"]\nvalidation_sequences = [\"DCC02\"]",
+                "`validation_sequences` and `test_sequences` both list `DCC02`",
+            ),
+            (
+                "layout = \"oxford\"",
+                "layout = \"oxford\"\ntraining_runs = [\"r1\"]\nvalidation_runs = [\"r2\", \"r1\"]",
+                "`validation_runs` and `training_runs` both list `r1`",
+            ),
+        ] {
+            let e = Protocol::parse(&OK.replace(from, to), Path::new("p.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with("p.toml: ") && e.contains(key), "{e}");
+        }
     }
 
     #[test]

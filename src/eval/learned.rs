@@ -3,7 +3,7 @@
 use super::benchmark::Evaluation;
 use super::knn::{Descriptors, Euclidean};
 use super::recall::evaluate;
-use crate::data::environment::Environment;
+use crate::data::environment::{Environment, HeldOut};
 use crate::data::preprocess::Cloud;
 use crate::learn::input::{eval_subsample, to_tensor};
 use crate::model::{Backbone, DESCRIPTOR_DIM};
@@ -47,17 +47,30 @@ pub fn evaluate_backbone(
     batch: usize,
     device: &Device,
 ) -> Evaluation {
+    evaluate_held_out(model, points, envs, HeldOut::Test, batch, device)
+}
+
+/// Recall of `model` on every environment's test or validation set.
+pub fn evaluate_held_out(
+    model: &Backbone,
+    points: usize,
+    envs: &[Environment],
+    split: HeldOut,
+    batch: usize,
+    device: &Device,
+) -> Evaluation {
     let mut recalls = vec![];
     let mut descriptors = vec![];
     for env in envs {
-        let d = describe(model, &env.test.clouds, points, batch, device);
-        let seconds: Vec<f64> = env.test.scans.iter().map(|s| s.seconds).collect();
+        let (set, eval) = env.held_out(split);
+        let d = describe(model, &set.clouds, points, batch, device);
+        let seconds: Vec<f64> = set.scans.iter().map(|s| s.seconds).collect();
         recalls.push(evaluate(
             &env.spec.name,
             &Euclidean(&d),
-            &env.test.positions(),
+            &set.positions(),
             &seconds,
-            &env.eval,
+            eval,
         ));
         descriptors.push(d);
     }

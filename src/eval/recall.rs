@@ -103,6 +103,54 @@ pub fn multi_session(
     }
 }
 
+/// The scans of sequence `seq` that are revisits: some scan of the sequence at least
+/// `exclude_recent_s` older lies within `threshold_m`.
+pub fn revisits(
+    positions: &[[f64; 2]],
+    seconds: &[f64],
+    seq: &[usize],
+    threshold_m: f64,
+    exclude_recent_s: f64,
+) -> Vec<usize> {
+    let seq_pos: Vec<[f64; 2]> = seq.iter().map(|&r| positions[r]).collect();
+    let index = GridIndex::new(&seq_pos, threshold_m);
+    seq.iter()
+        .filter(|&&q| {
+            index
+                .within(positions[q], threshold_m)
+                .iter()
+                .any(|&c| seconds[seq[c as usize]] <= seconds[q] - exclude_recent_s)
+        })
+        .copied()
+        .collect()
+}
+
+/// For every ordered pair of sessions of one group (database i, queries j), i ≠ j: how many of
+/// j's queries have a true neighbour in i's database within `threshold_m`.
+pub fn scorable_pairs(
+    positions: &[[f64; 2]],
+    sessions: &[Session],
+    threshold_m: f64,
+) -> Vec<(usize, usize, usize)> {
+    let mut out = vec![];
+    for (i, db) in sessions.iter().enumerate() {
+        let db_pos: Vec<[f64; 2]> = db.database.iter().map(|&d| positions[d]).collect();
+        let index = GridIndex::new(&db_pos, threshold_m);
+        for (j, q) in sessions.iter().enumerate() {
+            if i == j || q.group != db.group {
+                continue;
+            }
+            let n = q
+                .queries
+                .iter()
+                .filter(|&&r| index.any_within(positions[r], threshold_m))
+                .count();
+            out.push((i, j, n));
+        }
+    }
+    out
+}
+
 /// Each sequence in time order: a query is compared only with scans at least
 /// `exclude_recent_s` older; it is a revisit if one of those lies within `threshold_m`, and
 /// correct if its top-1 does. R@1 = correct / revisits; the environment's figure is the mean
@@ -118,18 +166,7 @@ pub fn single_session(
     let mut per_seq = vec![];
     let mut all_revisits = 0usize;
     for (s, seq) in sequences.iter().enumerate() {
-        let seq_pos: Vec<[f64; 2]> = seq.iter().map(|&r| positions[r]).collect();
-        let index = GridIndex::new(&seq_pos, threshold_m);
-        let revisits: Vec<usize> = seq
-            .iter()
-            .filter(|&&q| {
-                index
-                    .within(positions[q], threshold_m)
-                    .iter()
-                    .any(|&c| seconds[seq[c as usize]] <= seconds[q] - exclude_recent_s)
-            })
-            .copied()
-            .collect();
+        let revisits = revisits(positions, seconds, seq, threshold_m, exclude_recent_s);
         if revisits.is_empty() {
             continue;
         }

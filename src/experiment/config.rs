@@ -6,6 +6,7 @@ use crate::learn::config::{Negatives, TrainingConfig};
 pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
 use crate::sim::Preset;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// One variant of an experiment: how the continual learner is composed.
@@ -35,12 +36,89 @@ pub struct Variant {
     /// Negatives per query in later steps for this variant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub continual_negatives: Option<Negatives>,
+    /// Learning rate and epochs of a sweep's grid point (set by [`Experiment::cell_variants`]).
+    #[serde(skip)]
+    pub recipe: Recipe,
+}
+
+/// The learning rate and epochs a backbone (or a sweep's grid point) trains with, over the
+/// experiment's `[training]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Recipe {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
+    /// Epochs of the first step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
+    /// Epochs of every later step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continual_epochs: Option<usize>,
+}
+
+impl Recipe {
+    pub fn apply(&self, t: &mut TrainingConfig) {
+        if let Some(lr) = self.learning_rate {
+            t.optimizer.learning_rate = lr;
+        }
+        if let Some(e) = self.epochs {
+            t.epochs = e;
+        }
+        if let Some(e) = self.continual_epochs {
+            t.continual_epochs = Some(e);
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        *self == Recipe::default()
+    }
+}
+
+/// `[sweep]`: the grid of recipes a sweep trains every variant with, scored on the
+/// validation split only. `epochs` sets the first and the later steps' epochs alike.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    pub learning_rate: Vec<f64>,
+    pub epochs: Vec<usize>,
+}
+
+impl Sweep {
+    /// Every grid point, learning rates outermost.
+    pub fn grid(&self) -> Vec<Recipe> {
+        self.learning_rate
+            .iter()
+            .flat_map(|&lr| {
+                self.epochs.iter().map(move |&e| Recipe {
+                    learning_rate: Some(lr),
+                    epochs: Some(e),
+                    continual_epochs: Some(e),
+                })
+            })
+            .collect()
+    }
+}
+
+/// A grid point's name, appended to a variant's.
+pub fn recipe_label(r: &Recipe) -> String {
+    let mut parts = vec![];
+    if let Some(lr) = r.learning_rate {
+        parts.push(format!("lr={lr:e}"));
+    }
+    if let Some(e) = r.epochs {
+        parts.push(format!("epochs={e}"));
+    }
+    if let Some(e) = r.continual_epochs.filter(|c| Some(*c) != r.epochs) {
+        parts.push(format!("continual_epochs={e}"));
+    }
+    parts.join(",")
 }
 
 impl Variant {
     /// The experiment's training settings with this variant's overrides applied.
     pub fn training(&self, base: &TrainingConfig) -> TrainingConfig {
         let mut t = base.clone();
+        self.recipe.apply(&mut t);
         if let Some(m) = self.momentum {
             t.contrastive.momentum = m;
         }
@@ -59,6 +137,7 @@ impl Variant {
             momentum: None,
             negatives: None,
             continual_negatives: None,
+            recipe: Recipe::default(),
             ..self.clone()
         }
     }
@@ -105,7 +184,21 @@ pub struct Experiment {
     /// on all of them): 1 gives the cross-dataset generalisation table.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub steps: Option<usize>,
+    /// The transfer matrix: every cell trains one step on one environment alone (each in
+    /// turn) and is tested on all of them; an untrained network's row comes with it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub transfer: bool,
     pub training: TrainingConfig,
+    /// The recipe of each backbone (chosen by its sweep), over `[training]`.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub recipe: BTreeMap<String, Recipe>,
+    /// Backbones that train only when named with `--backbone` (slow on a CPU); their finished
+    /// cells are reported like the others'.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub optional_backbones: Vec<String>,
+    /// A sweep: every variant trains at every grid point, scored on the validation split only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sweep: Option<Sweep>,
     #[serde(rename = "variant")]
     pub variants: Vec<Variant>,
 }
@@ -146,6 +239,48 @@ impl Experiment {
         Ok((e, backend))
     }
 
+    /// Every backbone the experiment knows: the default ones, then the optional ones.
+    pub fn all_backbones(&self) -> Vec<String> {
+        self.backbones
+            .iter()
+            .chain(&self.optional_backbones)
+            .cloned()
+            .collect()
+    }
+
+    /// The variants cells are made of: a sweep's variants at every grid point, otherwise the
+    /// file's.
+    pub fn cell_variants(&self) -> Vec<Variant> {
+        let Some(sweep) = &self.sweep else {
+            return self.variants.clone();
+        };
+        self.variants
+            .iter()
+            .flat_map(|v| {
+                sweep.grid().into_iter().map(move |r| Variant {
+                    name: format!("{} {}", v.name, recipe_label(&r)),
+                    recipe: r,
+                    ..v.clone()
+                })
+            })
+            .collect()
+    }
+
+    /// A variant's training settings on `backbone`: `[training]`, the backbone's recipe, then
+    /// the variant's own overrides.
+    pub fn training_for(&self, variant: &Variant, backbone: &str) -> TrainingConfig {
+        let mut base = self.training.clone();
+        if let Some(r) = self.recipe.get(backbone) {
+            r.apply(&mut base);
+        }
+        variant.training(&base)
+    }
+
+    /// Cells are scored on the validation split (a sweep) instead of the test sets.
+    pub fn scores_validation(&self) -> bool {
+        self.sweep.is_some()
+    }
+
     pub fn validate(&self) -> std::result::Result<(), String> {
         if self.protocol.is_some() == self.preset.is_some() {
             return Err("name exactly one of `protocol` and `preset`".into());
@@ -153,8 +288,33 @@ impl Experiment {
         if self.variants.is_empty() || self.backbones.is_empty() || self.seeds.is_empty() {
             return Err("at least one [[variant]], one backbone and one seed are needed".into());
         }
-        for b in &self.backbones {
-            crate::model::backbone(b).map_err(|e| e.to_string())?;
+        for b in self.all_backbones() {
+            crate::model::backbone(&b).map_err(|e| e.to_string())?;
+        }
+        let all = self.all_backbones();
+        if let Some(b) = all.iter().enumerate().find(|(i, b)| all[..*i].contains(b)) {
+            return Err(format!("backbone `{}` is listed twice", b.1));
+        }
+        if let Some(b) = self.recipe.keys().find(|b| !all.contains(b)) {
+            return Err(format!(
+                "[recipe.{b}]: not one of the experiment's backbones"
+            ));
+        }
+        if let Some(sweep) = &self.sweep {
+            if sweep.learning_rate.is_empty() || sweep.epochs.is_empty() {
+                return Err(
+                    "[sweep]: `learning_rate` and `epochs` each need at least one value".into(),
+                );
+            }
+            if sweep.epochs.contains(&0) {
+                return Err("[sweep]: `epochs` must be at least 1".into());
+            }
+            if !self.recipe.is_empty() {
+                return Err("[sweep] chooses the recipe: a sweep has no [recipe.*] tables".into());
+            }
+            if self.transfer || self.steps.is_some() {
+                return Err("[sweep] runs the whole protocol: no `transfer` or `steps`".into());
+            }
         }
         let mut names = std::collections::HashSet::new();
         for v in &self.variants {
@@ -170,12 +330,25 @@ impl Experiment {
                     v.name
                 ));
             }
-            v.training(&self.training)
-                .validate()
-                .map_err(|m| format!("variant `{}`: {m}", v.name))?;
+            if v.joint && self.transfer {
+                return Err(format!(
+                    "variant `{}`: joint training sees every environment; `transfer` trains on one at a time",
+                    v.name
+                ));
+            }
+            for b in &all {
+                self.training_for(v, b)
+                    .validate()
+                    .map_err(|m| format!("variant `{}`: {m}", v.name))?;
+            }
         }
         if self.steps == Some(0) {
             return Err("`steps` must be at least 1".into());
+        }
+        if self.transfer && self.steps.is_some() {
+            return Err(
+                "`transfer` trains one step per environment; `steps` does not apply".into(),
+            );
         }
         self.training.validate()
     }

@@ -11,6 +11,7 @@
 
 use super::config::Experiment;
 use super::report::{mean_std, table, CellResult, RESULTS_FORMAT};
+use super::transfer::TransferMatrix;
 use crate::data::environment::{load_all, LoadParts};
 use crate::data::protocol::Protocol;
 use crate::error::{Error, IoContext, Result};
@@ -61,8 +62,7 @@ fn read_results(dir: &Path) -> Result<(Experiment, Vec<CellResult>)> {
 }
 
 fn cell_dir(dir: &Path, c: &CellResult) -> PathBuf {
-    dir.join("cells")
-        .join(format!("{}__{}__s{}", c.variant, c.backbone, c.seed))
+    dir.join("cells").join(c.dir_name())
 }
 
 /// The cells of one (variant, backbone), in seed order.
@@ -88,6 +88,37 @@ fn mean_matrix(group: &[&CellResult]) -> Vec<Vec<f64>> {
                 .collect()
         })
         .collect()
+}
+
+/// A transfer experiment's matrices (row trained on, column tested on), one panel a variant.
+fn transfer_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crate::plot::Figure> {
+    let panels: Vec<Heatmap> = exp
+        .cell_variants()
+        .iter()
+        .filter_map(|v| {
+            let m = TransferMatrix::of(cells, &v.name, b)?;
+            Some(Heatmap {
+                title: format!("{} (n={})", v.name, m.seeds),
+                rows: m.rows.clone(),
+                columns: m.columns.clone(),
+                values: m
+                    .mean
+                    .into_iter()
+                    .map(|r| r.into_iter().map(Some).collect())
+                    .collect(),
+            })
+        })
+        .collect();
+    (!panels.is_empty()).then(|| {
+        charts::heatmaps(
+            &format!(
+                "{}: R@1, trained on (row) / tested on (column), {b}",
+                exp.name
+            ),
+            &panels,
+            4,
+        )
+    })
 }
 
 fn heatmap_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crate::plot::Figure> {
@@ -118,7 +149,7 @@ fn curves_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crat
     let mut forgot = vec![];
     let mut steps = vec![];
     let mut env0 = String::new();
-    for v in &exp.variants {
+    for v in &exp.cell_variants() {
         let g = group(cells, &v.name, b);
         let Some(first) = g.first() else { continue };
         if first.steps.len() < 2 {
@@ -205,7 +236,7 @@ fn tsne_figure(
         return Ok(None);
     };
     let mut wanted = vec![];
-    for v in &exp.variants {
+    for v in &exp.cell_variants() {
         let Some(c) = group(cells, &v.name, b).first().copied() else {
             continue;
         };
@@ -295,8 +326,8 @@ fn generalisation(exp: &Experiment, cells: &[CellResult]) -> String {
         envs.join(" | "),
         "---|".repeat(envs.len())
     );
-    for v in &exp.variants {
-        for b in &exp.backbones {
+    for v in &exp.cell_variants() {
+        for b in &exp.all_backbones() {
             let g = group(cells, &v.name, b);
             if g.is_empty() || g[0].steps[0] != envs[0] {
                 // joint training's first step saw every environment
@@ -327,8 +358,8 @@ fn generalisation(exp: &Experiment, cells: &[CellResult]) -> String {
 pub fn report(dir: &Path, device: &Device, with_tsne: bool) -> Result<ReportOutcome> {
     let (exp, cells) = read_results(dir)?;
     let mut outcome = ReportOutcome::default();
-    for v in &exp.variants {
-        for b in &exp.backbones {
+    for v in &exp.cell_variants() {
+        for b in &exp.all_backbones() {
             for &seed in &exp.seeds {
                 if !cells
                     .iter()
@@ -347,12 +378,28 @@ pub fn report(dir: &Path, device: &Device, with_tsne: bool) -> Result<ReportOutc
 
     let figures = dir.join("figures");
     let mut md = format!("# {} — report\n\n{}\n\n", exp.name, exp.description.trim());
-    md += &generalisation(&exp, &cells);
-    for b in &exp.backbones {
+    if !exp.transfer {
+        md += &generalisation(&exp, &cells);
+    }
+    for b in &exp.all_backbones() {
         if !cells.iter().any(|c| &c.backbone == b) {
             continue;
         }
         let _ = write!(md, "\n## {b}\n\n");
+        if exp.transfer {
+            for v in &exp.cell_variants() {
+                if let Some(m) = TransferMatrix::of(&cells, &v.name, b) {
+                    md += &m.markdown(&format!("{} / {b}", v.name));
+                    md += "\n";
+                }
+            }
+            if let Some(figure) = transfer_figure(&exp, &cells, b) {
+                let [png, svg] = figure.save(&figures.join(format!("transfer-{b}")))?;
+                let _ = writeln!(md, "![transfer {b}](figures/transfer-{b}.png)\n");
+                outcome.files.extend([png, svg]);
+            }
+            continue;
+        }
         let mut made = vec![
             ("heatmap", heatmap_figure(&exp, &cells, b)),
             ("curves", curves_figure(&exp, &cells, b)),

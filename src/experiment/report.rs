@@ -2,14 +2,14 @@
 //! mean ± std over seeds) and a recall-matrix CSV per cell. Every file is written atomically
 //! after each finished cell, so a killed run never leaves a half table.
 
-use super::config::Experiment;
+use super::config::{recipe_label, Experiment, Recipe};
 use crate::error::Result;
 use crate::fsutil::write_atomic;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Version of `results.json`; `ccl report` refuses other versions.
-pub const RESULTS_FORMAT: u64 = 1;
+pub const RESULTS_FORMAT: u64 = 2;
 
 /// One (variant, backbone, seed) run through the protocol.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -17,6 +17,9 @@ pub struct CellResult {
     pub variant: String,
     pub backbone: String,
     pub seed: u64,
+    /// In a transfer matrix: the one environment the cell trained on ("none": untrained).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained_on: Option<String>,
     pub environments: Vec<String>,
     /// What each training step learnt: an environment, or "joint" for joint training.
     pub steps: Vec<String>,
@@ -60,9 +63,23 @@ fn matrix_csv(c: &CellResult) -> String {
 /// The paper-style table of an experiment.
 pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
     let mut s = format!("# {}\n\n{}\n\n", exp.name, exp.description.trim());
+    if exp.transfer {
+        for v in &exp.cell_variants() {
+            for b in &exp.all_backbones() {
+                if let Some(m) = super::transfer::TransferMatrix::of(cells, &v.name, b) {
+                    s += &m.markdown(&format!("{} / {b}", v.name));
+                    s += "\n";
+                }
+            }
+        }
+        return s;
+    }
+    if exp.sweep.is_some() {
+        s += &sweep_table(exp, cells);
+    }
     s += "| variant | backbone | mR@1 | F | seeds |\n|---|---|---|---|---|\n";
-    for v in &exp.variants {
-        for b in &exp.backbones {
+    for v in &exp.cell_variants() {
+        for b in &exp.all_backbones() {
             let group: Vec<&CellResult> = cells
                 .iter()
                 .filter(|c| c.variant == v.name && &c.backbone == b)
@@ -113,15 +130,103 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
     s
 }
 
-pub fn write_reports(out: &Path, exp: &Experiment, cells: &[CellResult]) -> Result<()> {
+impl CellResult {
+    /// The cell's folder under `cells/`.
+    pub fn dir_name(&self) -> String {
+        super::runner::cell_name(
+            &self.variant,
+            &self.backbone,
+            self.seed,
+            self.trained_on.as_deref(),
+        )
+    }
+}
+
+/// A sweep's grid points per backbone, scored by validation mR@1 (the mean over the sweep's
+/// variants of their mean over seeds), best first marked as the choice.
+pub fn sweep_choice(
+    exp: &Experiment,
+    cells: &[CellResult],
+    backbone: &str,
+) -> Vec<(Recipe, Vec<Option<(f64, f64)>>, f64)> {
+    let Some(sweep) = &exp.sweep else {
+        return vec![];
+    };
+    let mut rows = vec![];
+    for r in sweep.grid() {
+        let per_variant: Vec<Option<(f64, f64)>> = exp
+            .variants
+            .iter()
+            .map(|v| {
+                let name = format!("{} {}", v.name, recipe_label(&r));
+                let scores: Vec<f64> = cells
+                    .iter()
+                    .filter(|c| c.variant == name && c.backbone == backbone)
+                    .map(|c| c.mean_recall_at_1)
+                    .collect();
+                (!scores.is_empty()).then(|| mean_std(&scores))
+            })
+            .collect();
+        if per_variant.iter().any(Option::is_none) {
+            continue; // not finished: not a candidate yet
+        }
+        let score =
+            per_variant.iter().flatten().map(|m| m.0).sum::<f64>() / per_variant.len() as f64;
+        rows.push((r, per_variant, score));
+    }
+    rows.sort_by(|a, b| b.2.total_cmp(&a.2));
+    rows
+}
+
+fn sweep_table(exp: &Experiment, cells: &[CellResult]) -> String {
+    let mut s = String::from(
+        "Every cell is scored on the **validation** split only (no test set is loaded). Score: validation mR@1 after the last step, mean over the variants of their mean over seeds; the best grid point is the backbone's recipe.\n\n",
+    );
+    for b in exp.all_backbones() {
+        let rows = sweep_choice(exp, cells, &b);
+        if rows.is_empty() {
+            continue;
+        }
+        let names: Vec<&str> = exp.variants.iter().map(|v| v.name.as_str()).collect();
+        s += &format!(
+            "## Sweep, {b}\n\n| recipe | {} | score | |\n|---|{}---|---|\n",
+            names.join(" | "),
+            "---|".repeat(names.len())
+        );
+        for (i, (r, per, score)) in rows.iter().enumerate() {
+            let cols: Vec<String> = per
+                .iter()
+                .flatten()
+                .map(|(m, sd)| format!("{m:.1} ± {sd:.1}"))
+                .collect();
+            s += &format!(
+                "| {} | {} | {score:.1} | {} |\n",
+                recipe_label(r),
+                cols.join(" | "),
+                if i == 0 { "chosen" } else { "" }
+            );
+        }
+        s += "\n";
+    }
+    s
+}
+
+pub fn write_reports(
+    out: &Path,
+    exp: &Experiment,
+    benchmark: &str,
+    cells: &[CellResult],
+) -> Result<()> {
     for c in cells {
-        let dir = out
-            .join("cells")
-            .join(format!("{}__{}__s{}", c.variant, c.backbone, c.seed));
+        let dir = out.join("cells").join(c.dir_name());
         write_atomic(&dir.join("recall_matrix.csv"), matrix_csv(c).as_bytes())?;
     }
-    let json =
-        serde_json::json!({ "format": RESULTS_FORMAT, "experiment": exp.name, "cells": cells });
+    let json = serde_json::json!({
+        "format": RESULTS_FORMAT,
+        "experiment": exp.name,
+        "benchmark": benchmark,
+        "cells": cells,
+    });
     write_atomic(
         &out.join("results.json"),
         (serde_json::to_string_pretty(&json).unwrap() + "\n").as_bytes(),

@@ -5,15 +5,15 @@
 use super::config::{Experiment, Variant};
 use super::report::{write_reports, CellResult};
 use crate::backend::BackendKind;
-use crate::data::environment::{load_all, Environment, LoadParts};
+use crate::data::environment::{load_all, Environment, HeldOut, LoadParts};
 use crate::data::protocol::Protocol;
 use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
-use crate::eval::learned::evaluate_backbone;
+use crate::eval::learned::evaluate_held_out;
 use crate::eval::metrics::{forgetting, mean_recall};
 use crate::fsutil::write_atomic;
 use crate::learn::dataset::TrainingSet;
-use crate::learn::learner::{init_backbone, ContinualLearner};
+use crate::learn::learner::{init_backbone, ContinualLearner, TrainLog};
 use crate::learn::memory::MemoryBank;
 use crate::learn::strategy::Memory;
 use crate::model::encoder::Encoder;
@@ -32,8 +32,10 @@ use std::time::Instant;
 /// How to run an experiment file.
 #[derive(Clone, Debug)]
 pub struct RunOptions {
-    /// Use this synthetic preset instead of the experiment's benchmark.
+    /// Use this synthetic preset instead of the experiment's benchmark …
     pub preset: Option<Preset>,
+    /// … or this protocol file.
+    pub protocol: Option<PathBuf>,
     pub backend: BackendKind,
     /// Output folder (default `results/<name>`).
     pub out: Option<PathBuf>,
@@ -63,23 +65,38 @@ pub struct StepRecord {
 
 /// Resolves the protocol an experiment runs on, generating a preset's benchmark when missing.
 pub fn resolve_protocol(exp: &Experiment, opts: &RunOptions) -> Result<PathBuf> {
+    if let Some(p) = &opts.protocol {
+        return Ok(p.clone());
+    }
     if let Some(preset) = opts.preset.or(if exp.protocol.is_none() {
         exp.preset
     } else {
         None
     }) {
-        let name = format!("{preset:?}").to_lowercase();
-        let dir = opts.data_root.join(&name);
+        let name = preset.name();
+        let dir = opts.data_root.join(name);
         let path = dir.join("protocol.toml");
-        if !path.is_file() {
+        let options = GenerateOptions {
+            preset,
+            out: dir.clone(),
+            seed: 1,
+            points: 4096,
+            progress: opts.progress,
+            realism: crate::sim::Realism::full(),
+        };
+        // A preset's folder is a cache: made when missing, remade when an older generator made it.
+        let current = Protocol::load(&path)
+            .ok()
+            .is_some_and(|p| p.benchmark.as_ref() == Some(&options.identity()));
+        if !current {
+            if path.is_file() {
+                eprintln!(
+                    "{} was made by another generator version; regenerating it",
+                    dir.display()
+                );
+            }
             eprintln!("generating the {name} benchmark under {}", dir.display());
-            generate(&GenerateOptions {
-                preset,
-                out: dir,
-                seed: 1,
-                points: 4096,
-                progress: opts.progress,
-            })?;
+            generate(&options)?;
         }
         return Ok(path);
     }
@@ -104,12 +121,13 @@ impl Log {
 /// Runs (or resumes) an experiment; returns its output folder and cells.
 pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellResult>)> {
     let exp = Experiment::load(experiment)?;
-    if let Some(b) = opts.backbones.iter().find(|b| !exp.backbones.contains(b)) {
+    let all_backbones = exp.all_backbones();
+    if let Some(b) = opts.backbones.iter().find(|b| !all_backbones.contains(b)) {
         return Err(Error::config(
             experiment,
             format!(
                 "--backbone {b}: not one of the experiment's backbones ({})",
-                exp.backbones.join(", ")
+                all_backbones.join(", ")
             ),
         ));
     }
@@ -123,9 +141,14 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
         ));
     }
     // Cells left out by --backbone / --seed are not trained; their finished cells still count.
+    // Without --backbone, the optional (slow) backbones are not trained either.
     let selected = |b: &str, seed: u64| {
-        (opts.backbones.is_empty() || opts.backbones.iter().any(|s| s == b))
-            && (opts.seeds.is_empty() || opts.seeds.contains(&seed))
+        let named = if opts.backbones.is_empty() {
+            exp.backbones.iter().any(|s| s == b)
+        } else {
+            opts.backbones.iter().any(|s| s == b)
+        };
+        named && (opts.seeds.is_empty() || opts.seeds.contains(&seed))
     };
     let protocol_path = resolve_protocol(&exp, opts)?;
     let protocol = Protocol::load(&protocol_path)?;
@@ -134,6 +157,8 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
         .clone()
         .unwrap_or_else(|| Path::new("results").join(&exp.name));
     std::fs::create_dir_all(&out).at(&out)?;
+    let benchmark = benchmark_label(&protocol);
+    check_benchmark(&out, &benchmark)?;
     let resolved = resolved_config(&exp, &protocol_path, opts.backend);
     let config_path = out.join("config.toml");
     if config_path.is_file() {
@@ -151,7 +176,17 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
     let device = opts.backend.device()?;
     let train_device = device.clone().autodiff();
     let start = Instant::now();
-    let envs = load_all(&protocol, LoadParts::ALL)?;
+    // A sweep never loads the test sets: its cells are scored on the validation split.
+    let split = if exp.scores_validation() {
+        HeldOut::Validation
+    } else {
+        HeldOut::Test
+    };
+    let parts = match split {
+        HeldOut::Validation => LoadParts::VALIDATION,
+        HeldOut::Test => LoadParts::ALL,
+    };
+    let envs = load_all(&protocol, parts)?;
     for e in &envs {
         for w in e.warnings.lines(&e.spec.name) {
             log.line(&w);
@@ -176,45 +211,64 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
     ));
     let mut cells = vec![];
     let fingerprint_protocol = cwd_relative(&protocol_path);
-    for variant in &exp.variants {
-        let training = variant.training(&exp.training);
-        for name in &exp.backbones {
+    // A transfer matrix trains each cell on one environment alone, and has an untrained row.
+    let trained_on: Vec<Option<String>> = if exp.transfer {
+        std::iter::once(UNTRAINED.to_string())
+            .chain(envs.iter().map(|e| e.spec.name.clone()))
+            .map(Some)
+            .collect()
+    } else {
+        vec![None]
+    };
+    for variant in &exp.cell_variants() {
+        for name in &all_backbones {
+            let training = exp.training_for(variant, name);
             for &seed in &exp.seeds {
-                let ctx = CellContext {
-                    exp: &exp,
-                    variant,
-                    backbone: name,
-                    seed,
-                    envs: &envs,
-                    tuples: &tuples,
-                    device: &device,
-                    train_device: &train_device,
-                    dir: out
-                        .join("cells")
-                        .join(format!("{}__{}__s{}", variant.name, name, seed)),
-                    log: &log,
-                    progress: opts.progress,
-                    training: training.clone(),
-                    fingerprint: cell_fingerprint(
-                        &exp,
+                for on in &trained_on {
+                    let ctx = CellContext {
+                        exp: &exp,
                         variant,
-                        &training,
-                        name,
+                        backbone: name,
                         seed,
-                        &fingerprint_protocol,
-                        opts.backend,
-                    ),
-                };
-                if selected(name, seed) {
-                    cells.push(run_cell(&ctx)?);
-                    write_reports(&out, &exp, &cells)?;
-                } else if let Some(cell) = finished_cell(&ctx) {
-                    cells.push(cell);
+                        trained_on: on.clone(),
+                        envs: &envs,
+                        split,
+                        tuples: &tuples,
+                        device: &device,
+                        train_device: &train_device,
+                        dir: out.join("cells").join(cell_name(
+                            &variant.name,
+                            name,
+                            seed,
+                            on.as_deref(),
+                        )),
+                        log: &log,
+                        progress: opts.progress,
+                        training: training.clone(),
+                        fingerprint: cell_fingerprint(&FingerprintInput {
+                            exp: &exp,
+                            variant,
+                            training: &training,
+                            backbone: name,
+                            seed,
+                            trained_on: on.as_deref(),
+                            protocol: &fingerprint_protocol,
+                            benchmark: &benchmark,
+                            split,
+                            backend: opts.backend,
+                        }),
+                    };
+                    if selected(name, seed) {
+                        cells.push(run_cell(&ctx)?);
+                        write_reports(&out, &exp, &benchmark, &cells)?;
+                    } else if let Some(cell) = finished_cell(&ctx) {
+                        cells.push(cell);
+                    }
                 }
             }
         }
     }
-    write_reports(&out, &exp, &cells)?;
+    write_reports(&out, &exp, &benchmark, &cells)?;
     log.line(&format!(
         "finished in {:.1} s; results in {}",
         start.elapsed().as_secs_f64(),
@@ -246,12 +300,50 @@ fn resolved_config(exp: &Experiment, protocol: &Path, backend: BackendKind) -> S
     )
 }
 
+/// What the untrained row of a transfer matrix is called in `trained_on`.
+pub const UNTRAINED: &str = "none";
+
+/// The benchmark a protocol names: the generator's identity, or for data of one's own the
+/// protocol's name.
+pub fn benchmark_label(protocol: &Protocol) -> String {
+    match &protocol.benchmark {
+        Some(id) => id.to_string(),
+        None => format!("protocol `{}`", protocol.name),
+    }
+}
+
+/// Refuses to add cells made on `benchmark` to a results folder made on another.
+fn check_benchmark(out: &Path, benchmark: &str) -> Result<()> {
+    let path = out.join("results.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(());
+    };
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| Error::format(&path, e.to_string()))?;
+    let previous = json.get("benchmark").and_then(|b| b.as_str());
+    match previous {
+        Some(b) if b == benchmark => Ok(()),
+        _ => Err(Error::config(
+            &path,
+            format!(
+                "these results were made on benchmark {}, the experiment now runs on {benchmark}; \
+                 results of different benchmarks never share a folder: use another --out, or move this one away",
+                previous.map_or("(unrecorded, an older version)".to_string(), |b| b.to_string())
+            ),
+        )),
+    }
+}
+
 struct CellContext<'a> {
     exp: &'a Experiment,
     variant: &'a Variant,
     backbone: &'a str,
     seed: u64,
+    /// In a transfer matrix: the one environment this cell trains on, or `UNTRAINED`.
+    trained_on: Option<String>,
     envs: &'a [Environment],
+    /// What the cell is scored on: the test sets, or (a sweep) the validation split.
+    split: HeldOut,
     tuples: &'a [Tuples],
     device: &'a Device,
     train_device: &'a Device,
@@ -264,42 +356,68 @@ struct CellContext<'a> {
     fingerprint: String,
 }
 
+/// Everything a cell's numbers depend on.
+struct FingerprintInput<'a> {
+    exp: &'a Experiment,
+    variant: &'a Variant,
+    training: &'a crate::learn::config::TrainingConfig,
+    backbone: &'a str,
+    seed: u64,
+    trained_on: Option<&'a str>,
+    protocol: &'a Path,
+    benchmark: &'a str,
+    split: HeldOut,
+    backend: BackendKind,
+}
+
 /// The settings a cell's results depend on, as TOML: two cells with the same fingerprint
 /// compute the same numbers, whatever their variant is called.
-fn cell_fingerprint(
-    exp: &Experiment,
-    variant: &Variant,
-    training: &crate::learn::config::TrainingConfig,
-    backbone: &str,
-    seed: u64,
-    protocol: &Path,
-    backend: BackendKind,
-) -> String {
+fn cell_fingerprint(f: &FingerprintInput) -> String {
     #[derive(Serialize)]
     struct Fingerprint<'a> {
         protocol: &'a Path,
+        benchmark: &'a str,
         backend: &'a str,
         backbone: &'a str,
         seed: u64,
         eval_batch: usize,
-        variant: &'a Variant,
-        training: &'a crate::learn::config::TrainingConfig,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        trained_on: Option<&'a str>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        scored_on: Option<&'a str>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        variant: Option<&'a Variant>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        training: Option<&'a crate::learn::config::TrainingConfig>,
     }
     // `steps` is not part of it: the first k steps of a cell do not depend on how many follow,
-    // so a shorter run reuses a longer one's rows.
-    let mut anonymous = variant.without_overrides();
+    // so a shorter run reuses a longer one's rows. An untrained network depends on nothing but
+    // its backbone and seed.
+    let mut anonymous = f.variant.without_overrides();
     anonymous.name = String::new();
     anonymous.description = String::new();
+    let trains = f.trained_on != Some(UNTRAINED);
     toml::to_string_pretty(&Fingerprint {
-        protocol,
-        backend: backend.name(),
-        backbone,
-        seed,
-        eval_batch: exp.eval_batch,
-        variant: &anonymous,
-        training,
+        protocol: f.protocol,
+        benchmark: f.benchmark,
+        backend: f.backend.name(),
+        backbone: f.backbone,
+        seed: f.seed,
+        eval_batch: f.exp.eval_batch,
+        trained_on: f.trained_on,
+        scored_on: (f.split == HeldOut::Validation).then_some("validation"),
+        variant: trains.then_some(&anonymous),
+        training: trains.then_some(f.training),
     })
     .expect("fingerprint serialises")
+}
+
+/// The folder name of a cell under `cells/`.
+pub fn cell_name(variant: &str, backbone: &str, seed: u64, trained_on: Option<&str>) -> String {
+    match trained_on {
+        Some(on) => format!("{variant}__{backbone}__s{seed}__on-{on}"),
+        None => format!("{variant}__{backbone}__s{seed}"),
+    }
 }
 
 /// A protocol path relative to the working directory where it lies below it, so that a clone
@@ -401,9 +519,12 @@ fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
     Ok(Encoder { backbone, head })
 }
 
-/// The steps of a cell: the protocol's environments, or one joint step.
+/// The steps of a cell: the protocol's environments, one joint step, or in a transfer matrix
+/// the one environment it trains on (no training at all for the untrained row).
 fn cell_steps(c: &CellContext) -> Vec<String> {
-    if c.variant.strategy().joint {
+    if let Some(on) = &c.trained_on {
+        vec![on.clone()]
+    } else if c.variant.strategy().joint {
         vec!["joint".into()]
     } else {
         let n = c.exp.steps.unwrap_or(c.envs.len());
@@ -491,10 +612,18 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
     for (k, step_name) in steps.iter().enumerate().skip(records.len()) {
         let set = if strategy.joint {
             TrainingSet::joint(c.envs, c.tuples)
+        } else if let Some(on) = &c.trained_on {
+            // One environment alone, as if it came first.
+            let e = c.envs.iter().position(|e| &e.spec.name == on);
+            TrainingSet::continual(c.envs, c.tuples, e.unwrap_or(0), &memory)
         } else {
             TrainingSet::continual(c.envs, c.tuples, k, &memory)
         };
-        let train_log = learner.train_step(&set, k, c.seed, c.progress)?;
+        let train_log = if c.trained_on.as_deref() == Some(UNTRAINED) {
+            TrainLog::default()
+        } else {
+            learner.train_step(&set, k, c.seed, c.progress)?
+        };
         let files = step_files(&c.dir, k);
         if strategy.memory != Memory::None {
             memory.refresh(k, &c.tuples[k], &mut stream(c.seed, &[k as u64, 5]));
@@ -506,10 +635,11 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         checkpoint::save(&learner.student.backbone, c.backbone, &files.checkpoint)?;
         // Continue from the saved checkpoint, so an interrupted and resumed run is identical.
         learner.student = load_encoder(c, k)?;
-        let recalls = evaluate_backbone(
+        let recalls = evaluate_held_out(
             &learner.student.backbone.valid(),
             entry.points,
             c.envs,
+            c.split,
             c.exp.eval_batch,
             c.device,
         )
@@ -528,6 +658,8 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             &files.row,
             serde_json::to_string_pretty(&record).unwrap().as_bytes(),
         )?;
+        // What a resumed run will read back, to the last bit.
+        let record = read_record(&files.row)?;
         c.log.line(&format!(
             "{label}: step {} ({}) trained in {:.1} s at {:.1} clouds/s, final loss {:.4}; R@1 {}",
             k + 1,
@@ -553,6 +685,7 @@ fn cell_result(c: &CellContext, steps: Vec<String>, records: &[StepRecord]) -> C
         variant: c.variant.name.clone(),
         backbone: c.backbone.to_string(),
         seed: c.seed,
+        trained_on: c.trained_on.clone(),
         environments: c.envs.iter().map(|e| e.spec.name.clone()).collect(),
         steps,
         mean_recall_at_1: mean_recall(&matrix),

@@ -312,6 +312,7 @@ fn update_protocol(opts: &IngestOptions, sequence: &str) -> Result<Protocol> {
         Protocol {
             name: name.clone(),
             points: 4096,
+            benchmark: None,
             environments: vec![],
             base_dir: opts.out.clone(),
             path: path.clone(),

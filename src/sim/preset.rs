@@ -24,14 +24,19 @@ pub struct PnvSizes {
     pub test_runs: usize,
     pub region_half_m: f64,
     pub regions: usize,
+    /// Runs held out for validation (per group that has training data).
+    pub validation_runs: usize,
+    /// Half size of the validation region (per group), kept apart from the test regions.
+    pub validation_half_m: f64,
 }
 
 /// Sizes of an environment written in the MulRan layout.
 #[derive(Clone, Debug)]
 pub struct MulranSizes {
     pub world_m: [f32; 2],
-    /// Length of the exploring part of each sequence's loop route (01, 02, 03).
-    pub walk_m: [f32; 3],
+    /// Length of the exploring part of each sequence's loop route: 01 (training), 02 and 03
+    /// (test), 04 (validation).
+    pub walk_m: [f32; 4],
     pub scan_spacing_m: f32,
 }
 
@@ -46,33 +51,45 @@ pub struct PresetSizes {
 }
 
 impl Preset {
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Smoke => "smoke",
+            Preset::Demo => "demo",
+            Preset::Full => "full",
+        }
+    }
+
     pub fn sizes(self) -> PresetSizes {
         match self {
             Preset::Smoke => PresetSizes {
                 oxford: PnvSizes {
-                    world_m: [320.0, 320.0],
-                    route_m: 300.0,
-                    runs: 2,
-                    test_runs: 2,
-                    region_half_m: 60.0,
-                    regions: 1,
-                },
-                inhouse: PnvSizes {
-                    world_m: [300.0, 300.0],
-                    route_m: 160.0,
+                    world_m: [500.0, 500.0],
+                    route_m: 600.0,
                     runs: 2,
                     test_runs: 2,
                     region_half_m: 40.0,
                     regions: 1,
+                    validation_runs: 2,
+                    validation_half_m: 25.0,
+                },
+                inhouse: PnvSizes {
+                    world_m: [300.0, 300.0],
+                    route_m: 300.0,
+                    runs: 2,
+                    test_runs: 2,
+                    region_half_m: 40.0,
+                    regions: 1,
+                    validation_runs: 2,
+                    validation_half_m: 25.0,
                 },
                 dcc: MulranSizes {
                     world_m: [500.0, 500.0],
-                    walk_m: [420.0, 420.0, 420.0],
+                    walk_m: [420.0, 760.0, 760.0, 760.0],
                     scan_spacing_m: 12.0,
                 },
                 riverside: MulranSizes {
                     world_m: [900.0, 500.0],
-                    walk_m: [420.0, 420.0, 420.0],
+                    walk_m: [420.0, 760.0, 760.0, 760.0],
                     scan_spacing_m: 12.0,
                 },
                 ouster_columns: 256,
@@ -80,29 +97,33 @@ impl Preset {
             },
             Preset::Demo => PresetSizes {
                 oxford: PnvSizes {
-                    world_m: [700.0, 600.0],
-                    route_m: 1500.0,
+                    world_m: [900.0, 800.0],
+                    route_m: 2000.0,
                     runs: 4,
                     test_runs: 4,
                     region_half_m: 100.0,
                     regions: 2,
+                    validation_runs: 2,
+                    validation_half_m: 80.0,
                 },
                 inhouse: PnvSizes {
                     world_m: [600.0, 600.0],
-                    route_m: 700.0,
+                    route_m: 1000.0,
                     runs: 3,
                     test_runs: 3,
                     region_half_m: 80.0,
                     regions: 1,
+                    validation_runs: 2,
+                    validation_half_m: 60.0,
                 },
                 dcc: MulranSizes {
                     world_m: [900.0, 900.0],
-                    walk_m: [900.0, 500.0, 500.0],
+                    walk_m: [900.0, 700.0, 700.0, 600.0],
                     scan_spacing_m: 4.0,
                 },
                 riverside: MulranSizes {
                     world_m: [1800.0, 700.0],
-                    walk_m: [900.0, 500.0, 500.0],
+                    walk_m: [900.0, 700.0, 700.0, 600.0],
                     scan_spacing_m: 4.0,
                 },
                 ouster_columns: 1024,
@@ -116,23 +137,27 @@ impl Preset {
                     test_runs: 23,
                     region_half_m: 150.0,
                     regions: 4,
+                    validation_runs: 4,
+                    validation_half_m: 150.0,
                 },
                 inhouse: PnvSizes {
                     world_m: [1400.0, 1400.0],
-                    route_m: 3000.0,
+                    route_m: 2000.0,
                     runs: 5,
                     test_runs: 5,
                     region_half_m: 150.0,
                     regions: 3,
+                    validation_runs: 2,
+                    validation_half_m: 150.0,
                 },
                 dcc: MulranSizes {
                     world_m: [2500.0, 2500.0],
-                    walk_m: [5000.0, 3500.0, 3500.0],
+                    walk_m: [5000.0, 3500.0, 3500.0, 2000.0],
                     scan_spacing_m: 2.0,
                 },
                 riverside: MulranSizes {
                     world_m: [5000.0, 1200.0],
-                    walk_m: [5000.0, 3500.0, 3500.0],
+                    walk_m: [5000.0, 3500.0, 3500.0, 2000.0],
                     scan_spacing_m: 2.0,
                 },
                 ouster_columns: 1024,

@@ -80,6 +80,61 @@ impl RoadGraph {
         graph
     }
 
+    /// The grid's nodes turned by `angle` about the centre of `extent`, keeping the nodes that
+    /// stay at least `margin` inside it and the largest connected part of what remains.
+    pub fn rotated_within(&self, angle: f32, extent: [f32; 2], margin: f32) -> RoadGraph {
+        let centre = [extent[0] * 0.5, extent[1] * 0.5];
+        let (c, s) = (angle.cos(), angle.sin());
+        let turned: Vec<[f32; 2]> = self
+            .nodes
+            .iter()
+            .map(|p| {
+                let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
+                [centre[0] + c * dx - s * dy, centre[1] + s * dx + c * dy]
+            })
+            .collect();
+        let inside = |p: &[f32; 2]| {
+            p[0] >= margin
+                && p[1] >= margin
+                && p[0] <= extent[0] - margin
+                && p[1] <= extent[1] - margin
+        };
+        let keep: Vec<bool> = turned.iter().map(inside).collect();
+        let edges: Vec<(usize, usize)> = self
+            .edges
+            .iter()
+            .copied()
+            .filter(|&(a, b)| keep[a] && keep[b])
+            .collect();
+        let clipped = RoadGraph::new(turned, edges);
+        // The largest connected part, renumbered.
+        let mut best: Vec<usize> = vec![];
+        let mut seen = vec![false; clipped.nodes.len()];
+        for n in 0..clipped.nodes.len() {
+            if seen[n] || !keep[n] {
+                continue;
+            }
+            let part = clipped.shortest_path(n, usize::MAX);
+            for &m in &part {
+                seen[m] = true;
+            }
+            if part.len() > best.len() {
+                best = part;
+            }
+        }
+        best.sort_unstable();
+        let index: std::collections::HashMap<usize, usize> =
+            best.iter().enumerate().map(|(i, &n)| (n, i)).collect();
+        RoadGraph::new(
+            best.iter().map(|&n| clipped.nodes[n]).collect(),
+            clipped
+                .edges
+                .iter()
+                .filter_map(|(a, b)| Some((*index.get(a)?, *index.get(b)?)))
+                .collect(),
+        )
+    }
+
     pub fn neighbours(&self, n: usize) -> &[usize] {
         &self.adjacency[n]
     }

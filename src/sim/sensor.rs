@@ -5,7 +5,7 @@
 //! HDL-64E (the PointNetVLAD in-house data). A sensor turns a pose into a set of rays; casting
 //! them against a [`World`] gives points in the sensor frame.
 
-use super::world::{normalize, World, V3};
+use super::world::{normalize, Object, World, V3};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
@@ -32,6 +32,21 @@ impl SensorPose {
         ]
     }
 
+    /// The pose a fraction `f` of the way to `other` (position and heading interpolated).
+    pub fn towards(&self, other: &SensorPose, f: f32) -> SensorPose {
+        let lerp = |a: f32, b: f32| a + (b - a) * f;
+        let mut dyaw = other.yaw - self.yaw;
+        dyaw -= std::f32::consts::TAU * (dyaw / std::f32::consts::TAU).round();
+        SensorPose {
+            position: [
+                lerp(self.position[0], other.position[0]),
+                lerp(self.position[1], other.position[1]),
+                lerp(self.position[2], other.position[2]),
+            ],
+            yaw: self.yaw + dyaw * f,
+        }
+    }
+
     pub fn to_local(&self, w: V3) -> V3 {
         let d = [
             w[0] - self.position[0],
@@ -56,7 +71,15 @@ pub struct Lidar {
     pub range_noise: f32,
     /// Probability of losing any return.
     pub dropout: f32,
+    /// Beams per firing column of a spinning sensor (columns fire in turn over one sweep).
+    pub beams_per_column: usize,
+    /// Beams that hit the ego vehicle's own body (no return), when mounted on one.
+    pub blocked: Vec<bool>,
 }
+
+/// Probability that a window pane returns nothing (the beam passes into the building or
+/// reflects away): what makes glass facades full of holes in real scans.
+const GLASS_LOSS: f32 = 0.7;
 
 impl Lidar {
     /// Ouster OS1-64: 64 beams uniformly over ±16.6°, `columns` azimuth steps, ~120 m.
@@ -72,6 +95,8 @@ impl Lidar {
             mount_height: 1.9,
             range_noise: 0.03,
             dropout: 0.03,
+            beams_per_column: 64,
+            blocked: vec![],
         }
     }
 
@@ -91,6 +116,8 @@ impl Lidar {
             mount_height: 1.73,
             range_noise: 0.02,
             dropout: 0.02,
+            beams_per_column: 64,
+            blocked: vec![],
         }
     }
 
@@ -118,7 +145,34 @@ impl Lidar {
             mount_height: 2.2,
             range_noise: 0.015,
             dropout: 0.01,
+            beams_per_column: 541,
+            blocked: vec![],
         }
+    }
+
+    /// The sensor on a car roof: beams that would hit the car's body (a box `front` metres
+    /// ahead of the sensor, `back` behind, `half_width` to each side, its roof `roof` metres
+    /// below the sensor) return nothing.
+    pub fn on_roof(mut self, front: f32, back: f32, half_width: f32, roof: f32) -> Lidar {
+        self.blocked = self
+            .beams
+            .iter()
+            .map(|d| {
+                if d[2] >= 0.0 {
+                    return false;
+                }
+                // Where the beam crosses the roof's height, is it above the car?
+                let t = roof / -d[2];
+                let (x, y) = (d[0] * t, d[1] * t);
+                x < front && x > -back && y.abs() < half_width
+            })
+            .collect();
+        self
+    }
+
+    /// Firing columns per sweep.
+    pub fn columns(&self) -> usize {
+        self.beams.len() / self.beams_per_column.max(1)
     }
 
     pub fn rays_per_sweep(&self) -> usize {
@@ -127,15 +181,39 @@ impl Lidar {
 
     /// One sweep from `pose`: points (x, y, z, intensity) in the sensor frame.
     pub fn sweep(&self, world: &World, pose: &SensorPose, rng: &mut impl Rng) -> Vec<[f32; 4]> {
+        self.sweep_moving(world, &[], pose, pose, rng)
+    }
+
+    /// One sweep whose columns fire in turn while the sensor moves from `start` to `end`,
+    /// among the transient objects `extra`. Each point is reported in the sensor frame of its
+    /// own firing time, as a real sensor reports a raw, uncorrected scan.
+    pub fn sweep_moving(
+        &self,
+        world: &World,
+        extra: &[Object],
+        start: &SensorPose,
+        end: &SensorPose,
+        rng: &mut impl Rng,
+    ) -> Vec<[f32; 4]> {
         let noise = Normal::new(0.0f32, self.range_noise).unwrap();
         let mut out = Vec::with_capacity(self.beams.len() / 2);
-        for &beam in &self.beams {
+        let columns = self.columns().max(1);
+        let moving = start != end;
+        let mut pose = *start;
+        for (i, &beam) in self.beams.iter().enumerate() {
+            if self.blocked.get(i).copied().unwrap_or(false) {
+                continue;
+            }
+            let column = i / self.beams_per_column.max(1);
+            if moving && i % self.beams_per_column.max(1) == 0 {
+                pose = start.towards(end, column as f32 / columns as f32);
+            }
             let d = pose.rotate(beam);
             let mut pass = |porosity: f32| rng.gen::<f32>() < porosity;
-            let Some(hit) = world.cast(pose.position, d, self.max_range, &mut pass) else {
+            let Some(hit) = world.cast(pose.position, d, self.max_range, extra, &mut pass) else {
                 continue;
             };
-            if hit.t < self.min_range {
+            if hit.t < self.min_range || (hit.glass && rng.gen::<f32>() < GLASS_LOSS) {
                 continue;
             }
             let cos = -super::world::dot(hit.normal, d);
@@ -176,6 +254,80 @@ mod tests {
         assert_eq!(Lidar::ouster_os1_64(1024).rays_per_sweep(), 64 * 1024);
         assert_eq!(Lidar::velodyne_hdl64e(2083).rays_per_sweep(), 64 * 2083);
         assert_eq!(Lidar::sick_lms151_pushbroom(20.0).rays_per_sweep(), 541);
+    }
+
+    fn flat_world() -> World {
+        World::new(
+            Ground {
+                waves: vec![],
+                river: None,
+            },
+            vec![],
+            [400.0, 400.0],
+        )
+    }
+
+    #[test]
+    fn a_roof_mount_hides_the_beams_that_hit_the_car() {
+        let free = Lidar::velodyne_hdl64e(512);
+        let roof = Lidar::velodyne_hdl64e(512).on_roof(1.0, 1.6, 0.8, 0.4);
+        let blocked = roof.blocked.iter().filter(|&&b| b).count();
+        assert!(blocked > 300 && blocked < roof.beams.len() / 4, "{blocked}");
+        let pose = SensorPose {
+            position: [200.0, 200.0, free.mount_height],
+            yaw: 0.0,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let near = |pts: &[[f32; 4]]| {
+            pts.iter()
+                .filter(|p| p[0] * p[0] + p[1] * p[1] < 16.0)
+                .count()
+        };
+        let a = free.sweep(&flat_world(), &pose, &mut rng);
+        let b = roof.sweep(&flat_world(), &pose, &mut rng);
+        // The car's shadow: fewer ground returns within 4 m.
+        assert!(near(&b) < near(&a) / 2, "{} vs {}", near(&b), near(&a));
+    }
+
+    #[test]
+    fn a_moving_sweep_is_distorted() {
+        let wall = crate::sim::world::Object::solid(
+            crate::sim::world::Shape::cuboid([230.0, 200.0, 5.0], [1.0, 50.0, 5.0], 0.0),
+            crate::sim::world::Material::BUILDING,
+        );
+        let world = World::new(
+            Ground {
+                waves: vec![],
+                river: None,
+            },
+            vec![wall],
+            [400.0, 400.0],
+        );
+        let mut lidar = Lidar::ouster_os1_64(256);
+        lidar.range_noise = 1e-6;
+        lidar.dropout = 0.0;
+        let start = SensorPose {
+            position: [200.0, 200.0, 1.9],
+            yaw: 0.0,
+        };
+        let end = SensorPose {
+            position: [201.0, 200.0, 1.9],
+            ..start
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let fixed = lidar.sweep_moving(&world, &[], &start, &start, &mut rng);
+        let moving = lidar.sweep_moving(&world, &[], &start, &end, &mut rng);
+        // Points on the wall ahead (x ≈ 29 m from the start) come nearer as the sensor moves.
+        let wall_x = |pts: &[[f32; 4]]| {
+            let on: Vec<f32> = pts
+                .iter()
+                .filter(|p| p[0] > 25.0 && p[2] > 0.0)
+                .map(|p| p[0])
+                .collect();
+            on.iter().sum::<f32>() / on.len().max(1) as f32
+        };
+        let (a, b) = (wall_x(&fixed), wall_x(&moving));
+        assert!((a - 29.0).abs() < 0.05 && b < a - 0.2, "{a} {b}");
     }
 
     #[test]

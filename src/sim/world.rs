@@ -21,6 +21,7 @@ impl Material {
     pub const METAL: Material = Material { reflectivity: 0.9 };
     pub const CONCRETE: Material = Material { reflectivity: 0.4 };
     pub const GROUND: Material = Material { reflectivity: 0.3 };
+    pub const FABRIC: Material = Material { reflectivity: 0.6 };
 }
 
 /// A solid shape.
@@ -90,8 +91,9 @@ impl Shape {
     }
 
     /// Distance along the ray `o + t·d` (|d| = 1) to the first entry into the shape, if any
-    /// with `t` in `(0, t_max)`, and the surface normal there.
-    fn intersect(&self, o: V3, d: V3, t_max: f32) -> Option<(f32, V3)> {
+    /// with `t` in `(0, t_max)`, the surface normal there and, on a box's vertical face, the
+    /// hit's horizontal coordinate along that face (NaN elsewhere).
+    fn intersect(&self, o: V3, d: V3, t_max: f32) -> Option<(f32, V3, f32)> {
         match *self {
             Shape::Box {
                 center,
@@ -134,12 +136,12 @@ impl Shape {
                 if axis == usize::MAX || t0 <= 1e-4 {
                     return None; // origin inside the box: no entry point
                 }
-                let normal = match axis {
-                    0 => [sign * cos, sign * sin, 0.0],
-                    1 => [-sign * sin, sign * cos, 0.0],
-                    _ => [0.0, 0.0, sign],
+                let (normal, u) = match axis {
+                    0 => ([sign * cos, sign * sin, 0.0], lo[1] + t0 * ld[1] + half[1]),
+                    1 => ([-sign * sin, sign * cos, 0.0], lo[0] + t0 * ld[0] + half[0]),
+                    _ => ([0.0, 0.0, sign], f32::NAN),
                 };
-                Some((t0, normal))
+                Some((t0, normal, u))
             }
             Shape::Cylinder {
                 x,
@@ -168,7 +170,7 @@ impl Shape {
                     return None;
                 }
                 let (nx, ny) = (px + t * d[0], py + t * d[1]);
-                Some((t, [nx / radius, ny / radius, 0.0]))
+                Some((t, [nx / radius, ny / radius, 0.0], f32::NAN))
             }
             Shape::Ellipsoid { center, radii } => {
                 let lo = [
@@ -190,7 +192,7 @@ impl Shape {
                 }
                 let p = [lo[0] + t * ld[0], lo[1] + t * ld[1], lo[2] + t * ld[2]];
                 let n = normalize([p[0] / radii[0], p[1] / radii[1], p[2] / radii[2]]);
-                Some((t, n))
+                Some((t, n, f32::NAN))
             }
         }
     }
@@ -203,6 +205,60 @@ pub struct Object {
     pub material: Material,
     /// Probability that a ray hitting the object passes through (foliage, fences); 0 for solids.
     pub porosity: f32,
+    /// Windows on the object's vertical faces (buildings with facade relief).
+    pub facade: Option<Facade>,
+}
+
+impl Object {
+    pub fn solid(shape: Shape, material: Material) -> Object {
+        Object {
+            shape,
+            material,
+            porosity: 0.0,
+            facade: None,
+        }
+    }
+
+    pub fn porous(shape: Shape, material: Material, porosity: f32) -> Object {
+        Object {
+            porosity,
+            ..Object::solid(shape, material)
+        }
+    }
+}
+
+/// A regular pattern of recessed glass windows on a building's walls: storeys of `storey`
+/// metres from `base`, a window every `pitch` metres along the wall.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Facade {
+    pub base: f32,
+    pub storey: f32,
+    pub sill: f32,
+    pub window_height: f32,
+    pub pitch: f32,
+    pub window_width: f32,
+    /// Offset of the pattern along the wall.
+    pub phase: f32,
+    /// How far the panes sit behind the wall.
+    pub recess: f32,
+    /// The ground floor is one shop window per pitch instead of a row of windows.
+    pub shop_front: bool,
+}
+
+impl Facade {
+    /// Whether the wall point at horizontal coordinate `u` and height `z` lies in a window.
+    pub fn is_window(&self, u: f32, z: f32) -> bool {
+        let h = z - self.base;
+        if h < 0.0 || !u.is_finite() {
+            return false;
+        }
+        let along = (u + self.phase).rem_euclid(self.pitch);
+        if h < self.storey && self.shop_front {
+            return h > 0.4 && h < self.storey - 0.5 && along > 0.3 && along < self.pitch - 0.3;
+        }
+        let level = h.rem_euclid(self.storey);
+        along < self.window_width && level > self.sill && level < self.sill + self.window_height
+    }
 }
 
 /// A river: a band around a polyline where the ground dips under water level.
@@ -342,6 +398,8 @@ pub struct Hit {
     pub normal: V3,
     pub material: Material,
     pub porosity: f32,
+    /// A window pane: glass returns little of the beam.
+    pub glass: bool,
 }
 
 /// A world ready for ray casting.
@@ -427,17 +485,33 @@ impl World {
             .map(move |&i| &self.objects[i as usize])
     }
 
-    /// Casts the ray `o + t·d` (|d| = 1) up to `t_max`; `pass` decides, for a porous object,
-    /// whether the ray passes through it (called with the object's porosity).
+    /// Casts the ray `o + t·d` (|d| = 1) up to `t_max` against the world and the transient
+    /// objects `extra` (vehicles passing by); `pass` decides, for a porous object, whether the
+    /// ray passes through it (called with the object's porosity).
     pub fn cast(
         &self,
         o: V3,
         d: V3,
         t_max: f32,
+        extra: &[Object],
         pass: &mut impl FnMut(f32) -> bool,
     ) -> Option<Hit> {
         let mut best: Option<Hit> = None;
         let mut limit = t_max;
+        for obj in extra {
+            if let Some((t, normal, _)) = obj.shape.intersect(o, d, limit) {
+                if !(obj.porosity > 0.0 && pass(obj.porosity)) {
+                    limit = t;
+                    best = Some(Hit {
+                        t,
+                        normal,
+                        material: obj.material,
+                        porosity: obj.porosity,
+                        glass: false,
+                    });
+                }
+            }
+        }
         // 2D DDA over the grid cells the ray crosses.
         let dxy = (d[0] * d[0] + d[1] * d[1]).sqrt();
         let mut cx = (o[0] / self.cell).floor() as i64;
@@ -480,7 +554,7 @@ impl World {
                 let (s, e) = (self.cell_start[k] as usize, self.cell_start[k + 1] as usize);
                 for &i in &self.cell_items[s..e] {
                     let obj = &self.objects[i as usize];
-                    if let Some((t, normal)) = obj.shape.intersect(o, d, limit) {
+                    if let Some((t, normal, u)) = obj.shape.intersect(o, d, limit) {
                         if t < limit && !(obj.porosity > 0.0 && pass(obj.porosity)) {
                             limit = t;
                             best = Some(Hit {
@@ -488,7 +562,17 @@ impl World {
                                 normal,
                                 material: obj.material,
                                 porosity: obj.porosity,
+                                glass: false,
                             });
+                            if let Some(f) = &obj.facade {
+                                if f.is_window(u, o[2] + t * d[2]) {
+                                    // The pane sits behind the wall: the beam travels on.
+                                    let cos = (-dot(normal, d)).max(0.2);
+                                    let hit = best.as_mut().expect("just set");
+                                    hit.t += f.recess / cos;
+                                    hit.glass = true;
+                                }
+                            }
                         }
                     }
                 }
@@ -550,6 +634,7 @@ impl World {
                     normal,
                     material: Material::GROUND,
                     porosity: 0.0,
+                    glass: false,
                 }));
             }
             t += (gap / closing).max(0.002);
@@ -582,11 +667,7 @@ mod tests {
     }
 
     fn solid(shape: Shape) -> Object {
-        Object {
-            shape,
-            material: Material::BUILDING,
-            porosity: 0.0,
-        }
+        Object::solid(shape, Material::BUILDING)
     }
 
     #[test]
@@ -594,7 +675,9 @@ mod tests {
         let b = solid(Shape::cuboid([50.0, 50.0, 5.0], [2.0, 10.0, 5.0], 0.3));
         let w = World::new(flat(), vec![b], [100.0, 100.0]);
         let hit = w
-            .cast([10.0, 50.0, 2.0], [1.0, 0.0, 0.0], 100.0, &mut |_| false)
+            .cast([10.0, 50.0, 2.0], [1.0, 0.0, 0.0], 100.0, &[], &mut |_| {
+                false
+            })
             .unwrap();
         // Front face of a box rotated by 0.3 rad, half-depth 2 along its local x.
         let expected = 50.0 - 10.0 - 2.0 / 0.3f32.cos() + 0.0;
@@ -606,7 +689,9 @@ mod tests {
     fn downward_ray_hits_flat_ground_at_the_right_range() {
         let w = World::new(flat(), vec![], [100.0, 100.0]);
         let d = normalize([1.0, 0.0, -0.2]);
-        let hit = w.cast([10.0, 10.0, 2.0], d, 100.0, &mut |_| false).unwrap();
+        let hit = w
+            .cast([10.0, 10.0, 2.0], d, 100.0, &[], &mut |_| false)
+            .unwrap();
         let expected = 2.0 / 0.2 * (1.0f32 + 0.04).sqrt();
         assert!((hit.t - expected).abs() < 0.05, "t = {}", hit.t);
     }
@@ -628,11 +713,63 @@ mod tests {
         let w = World::new(ground, vec![], [100.0, 100.0]);
         let down = normalize([0.0, 1.0, -0.3]);
         assert!(w
-            .cast([50.0, 40.0, 2.0], down, 100.0, &mut |_| false)
+            .cast([50.0, 40.0, 2.0], down, 100.0, &[], &mut |_| false)
             .is_none());
         assert!(w
-            .cast([50.0, 10.0, 2.0], [0.0, 0.0, 1.0], 100.0, &mut |_| false)
+            .cast([50.0, 10.0, 2.0], [0.0, 0.0, 1.0], 100.0, &[], &mut |_| {
+                false
+            })
             .is_none());
+    }
+
+    #[test]
+    fn windows_are_recessed_glass() {
+        // A wall facing −x at x = 40 with a window every 3 m (1.5 m wide) from 1 m to 2.5 m.
+        let facade = Facade {
+            base: 0.0,
+            storey: 3.0,
+            sill: 1.0,
+            window_height: 1.5,
+            pitch: 3.0,
+            window_width: 1.5,
+            phase: 0.0,
+            recess: 0.25,
+            shop_front: false,
+        };
+        let wall = Object {
+            facade: Some(facade),
+            ..solid(Shape::cuboid([50.0, 50.0, 5.0], [10.0, 20.0, 5.0], 0.0))
+        };
+        let w = World::new(flat(), vec![wall], [100.0, 100.0]);
+        // u runs along the face from its edge at y = 30: y = 30.5 is inside a window.
+        let window = w
+            .cast([10.0, 30.5, 1.5], [1.0, 0.0, 0.0], 100.0, &[], &mut |_| {
+                false
+            })
+            .unwrap();
+        let brick = w
+            .cast([10.0, 32.5, 1.5], [1.0, 0.0, 0.0], 100.0, &[], &mut |_| {
+                false
+            })
+            .unwrap();
+        assert!(window.glass && !brick.glass);
+        assert!((brick.t - 30.0).abs() < 1e-3 && (window.t - 30.25).abs() < 1e-3);
+    }
+
+    #[test]
+    fn transient_objects_are_hit_too() {
+        let w = World::new(flat(), vec![], [100.0, 100.0]);
+        let car = solid(Shape::cuboid([30.0, 10.0, 1.0], [2.0, 1.0, 1.0], 0.0));
+        let hit = w
+            .cast(
+                [10.0, 10.0, 1.0],
+                [1.0, 0.0, 0.0],
+                100.0,
+                &[car],
+                &mut |_| false,
+            )
+            .unwrap();
+        assert!((hit.t - 18.0).abs() < 1e-3);
     }
 
     #[test]
@@ -652,11 +789,15 @@ mod tests {
         ];
         let w = World::new(flat(), objects, [60.0, 60.0]);
         let h = w
-            .cast([10.0, 10.0, 2.0], [1.0, 0.0, 0.0], 100.0, &mut |_| false)
+            .cast([10.0, 10.0, 2.0], [1.0, 0.0, 0.0], 100.0, &[], &mut |_| {
+                false
+            })
             .unwrap();
         assert!((h.t - 19.0).abs() < 1e-3);
         let h = w
-            .cast([10.0, 10.0, 5.0], [0.0, 1.0, 0.0], 100.0, &mut |_| false)
+            .cast([10.0, 10.0, 5.0], [0.0, 1.0, 0.0], 100.0, &[], &mut |_| {
+                false
+            })
             .unwrap();
         assert!((h.t - 18.0).abs() < 1e-3);
     }

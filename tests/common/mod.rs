@@ -51,6 +51,7 @@ pub fn smoke() -> &'static Path {
             seed: 7,
             points: 4096,
             progress: false,
+            realism: ccl::sim::Realism::full(),
         })
         .unwrap();
         dir
