@@ -142,13 +142,17 @@ impl CellResult {
     }
 }
 
-/// A sweep's grid points per backbone, scored by validation mR@1 (the mean over the sweep's
-/// variants of their mean over seeds), best first marked as the choice.
-pub fn sweep_choice(
-    exp: &Experiment,
-    cells: &[CellResult],
-    backbone: &str,
-) -> Vec<(Recipe, Vec<Option<(f64, f64)>>, f64)> {
+/// One grid point of a sweep: its recipe, each variant's validation mR@1 (mean, std over
+/// seeds) and the score it is ranked by.
+pub struct SweepRow {
+    pub recipe: Recipe,
+    pub per_variant: Vec<(f64, f64)>,
+    pub score: f64,
+}
+
+/// A sweep's finished grid points for one backbone, scored by validation mR@1 (the mean over
+/// the sweep's variants of their mean over seeds), best first: the first is the choice.
+pub fn sweep_choice(exp: &Experiment, cells: &[CellResult], backbone: &str) -> Vec<SweepRow> {
     let Some(sweep) = &exp.sweep else {
         return vec![];
     };
@@ -167,14 +171,18 @@ pub fn sweep_choice(
                 (!scores.is_empty()).then(|| mean_std(&scores))
             })
             .collect();
-        if per_variant.iter().any(Option::is_none) {
-            continue; // not finished: not a candidate yet
-        }
-        let score =
-            per_variant.iter().flatten().map(|m| m.0).sum::<f64>() / per_variant.len() as f64;
-        rows.push((r, per_variant, score));
+        // A grid point some variant has not finished is not a candidate yet.
+        let Some(per_variant) = per_variant.into_iter().collect::<Option<Vec<_>>>() else {
+            continue;
+        };
+        let score = per_variant.iter().map(|m| m.0).sum::<f64>() / per_variant.len() as f64;
+        rows.push(SweepRow {
+            recipe: r,
+            per_variant,
+            score,
+        });
     }
-    rows.sort_by(|a, b| b.2.total_cmp(&a.2));
+    rows.sort_by(|a, b| b.score.total_cmp(&a.score));
     rows
 }
 
@@ -193,16 +201,17 @@ fn sweep_table(exp: &Experiment, cells: &[CellResult]) -> String {
             names.join(" | "),
             "---|".repeat(names.len())
         );
-        for (i, (r, per, score)) in rows.iter().enumerate() {
-            let cols: Vec<String> = per
+        for (i, row) in rows.iter().enumerate() {
+            let cols: Vec<String> = row
+                .per_variant
                 .iter()
-                .flatten()
                 .map(|(m, sd)| format!("{m:.1} ± {sd:.1}"))
                 .collect();
             s += &format!(
-                "| {} | {} | {score:.1} | {} |\n",
-                recipe_label(r),
+                "| {} | {} | {:.1} | {} |\n",
+                recipe_label(&row.recipe),
                 cols.join(" | "),
+                row.score,
                 if i == 0 { "chosen" } else { "" }
             );
         }

@@ -108,7 +108,7 @@ impl Template {
         let (yaw, side, n) = (plot.yaw, plot.side, plot.normal);
         let z = plot.ground - 1.0;
         let height = self.height;
-        let facade = relief.then(|| Facade {
+        let facade = relief.then_some(Facade {
             base: plot.ground,
             storey: self.storey,
             sill: self.storey * 0.3,

@@ -272,18 +272,31 @@ pub fn route_regions(
     (test, validation_regions)
 }
 
+/// One run of a multi-session held-out set as written: its name, the positions of its
+/// submaps and which of them are queries.
+pub struct HeldOutRun {
+    pub name: String,
+    pub positions: Vec<[f64; 2]>,
+    pub query: Vec<bool>,
+}
+
 /// Refuses a multi-session set in which some ordered pair of runs of one group has no query
 /// with a true neighbour: every pair the protocol scores must have something to score.
 pub fn check_multi_session(
     env: &str,
     what: &str,
-    runs: &[(String, Vec<[f64; 2]>, Vec<bool>)],
+    runs: &[HeldOutRun],
     threshold_m: f64,
 ) -> Result<()> {
     use crate::data::environment::Session;
     let mut positions = vec![];
     let mut sessions = vec![];
-    for (name, pos, query) in runs {
+    for HeldOutRun {
+        name,
+        positions: pos,
+        query,
+    } in runs
+    {
         let start = positions.len();
         positions.extend_from_slice(pos);
         sessions.push(Session {
@@ -299,7 +312,7 @@ pub fn check_multi_session(
         if n == 0 {
             return Err(Error::Invalid(format!(
                 "generating `{env}`: no {what} query of run {} has a true neighbour within {threshold_m} m in run {} (try another --seed, and report it)",
-                runs[q].0, runs[db].0
+                runs[q].name, runs[db].name
             )));
         }
     }

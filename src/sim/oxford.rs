@@ -7,7 +7,9 @@
 
 use super::date::{Calendar, Date};
 use super::drive::{Drive, Traffic};
-use super::generate::{check_multi_session, route_regions, write_pnv_split, Context, Submap};
+use super::generate::{
+    check_multi_session, route_regions, write_pnv_split, Context, HeldOutRun, Submap,
+};
 use super::preset::PnvSizes;
 use super::realism::Mechanism;
 use super::rng::{label, stream};
@@ -166,7 +168,11 @@ pub fn generate(ctx: &Context, s: &PnvSizes, dir: &Path) -> Result<(EnvironmentS
                     .iter()
                     .map(|p| regions.iter().any(|r| r.contains(&name, p[0], p[1])))
                     .collect();
-                let set = (name.clone(), positions, query);
+                let set = HeldOutRun {
+                    name: name.clone(),
+                    positions,
+                    query,
+                };
                 if held_out {
                     validation_sets.push(set);
                 } else {
