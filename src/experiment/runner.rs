@@ -660,19 +660,23 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         )?;
         // What a resumed run will read back, to the last bit.
         let record = read_record(&files.row)?;
+        let trained = if train_log.losses.is_empty() {
+            "untrained".to_string()
+        } else {
+            format!(
+                "trained in {:.1} s at {:.1} clouds/s, final loss {:.4}",
+                record.train_seconds, record.clouds_per_second, record.final_loss
+            )
+        };
+        let recalls: Vec<String> = record
+            .recall_at_1
+            .iter()
+            .map(|v| format!("{v:.1}"))
+            .collect();
         c.log.line(&format!(
-            "{label}: step {} ({}) trained in {:.1} s at {:.1} clouds/s, final loss {:.4}; R@1 {}",
+            "{label}: step {} ({step_name}) {trained}; R@1 {}",
             k + 1,
-            step_name,
-            record.train_seconds,
-            record.clouds_per_second,
-            record.final_loss,
-            record
-                .recall_at_1
-                .iter()
-                .map(|v| format!("{v:.1}"))
-                .collect::<Vec<_>>()
-                .join(" ")
+            recalls.join(" ")
         ));
         records.push(record);
     }
