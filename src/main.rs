@@ -135,6 +135,9 @@ enum Command {
         /// The method of the timed training step: fine-tuning, incloud or ccl.
         #[arg(long, default_value = "fine-tuning")]
         variant: String,
+        /// Time Burn's composed BatchNorm and ReLU instead of the fused operation (flex).
+        #[arg(long)]
+        unfused: bool,
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -579,8 +582,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             batch,
             iterations,
             variant,
+            unfused,
             json,
         } => {
+            ccl::model::norm::set_fused(!unfused);
             let r = ccl::bench::bench(
                 &backbone,
                 BackendKind::resolve(backend)?,

@@ -1,9 +1,9 @@
 //! The projection head of contrastive training: Linear(256→256, no bias) → BatchNorm → ReLU →
 //! Linear(256→128). Used only in training; evaluation uses the backbone's descriptor.
 
+use super::norm::batch_norm;
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 #[derive(Module, Debug)]
@@ -27,6 +27,6 @@ impl ProjectionHead {
     /// [B, 256] → [B, 128].
     pub fn forward(&self, f: Tensor<2>) -> Tensor<2> {
         self.out
-            .forward(relu(self.norm.forward(self.hidden.forward(f))))
+            .forward(batch_norm(&self.norm, self.hidden.forward(f), true))
     }
 }

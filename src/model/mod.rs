@@ -11,6 +11,7 @@ pub mod head;
 pub mod logg3d;
 pub mod minkloc3d;
 pub mod netvlad;
+pub mod norm;
 pub mod pointnet;
 pub mod pointnetvlad;
 pub mod sparse;

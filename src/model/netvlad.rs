@@ -2,6 +2,7 @@
 //! "NetVLADLoupe"): soft-assign each local feature to K clusters, sum the residuals to the
 //! cluster centres, normalise, project to the output size and gate.
 
+use super::norm::batch_norm;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer};
 use burn::tensor::activation::{sigmoid, softmax};
@@ -38,7 +39,11 @@ impl ContextGating {
 
     /// [B, D] → [B, D].
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let gates = sigmoid(self.norm.forward(x.clone().matmul(self.weights.val())));
+        let gates = sigmoid(batch_norm(
+            &self.norm,
+            x.clone().matmul(self.weights.val()),
+            false,
+        ));
         x * gates
     }
 }
@@ -82,13 +87,13 @@ impl NetVlad {
             .transpose()
             .unsqueeze_dim::<3>(0)
             .matmul(x.clone()); // [B, K, N]
-        let assign = softmax(self.assignment_norm.forward(logits), 1); // [B, K, N]
+        let assign = softmax(batch_norm(&self.assignment_norm, logits, false), 1); // [B, K, N]
         let mass = assign.clone().sum_dim(2).reshape([b, 1, k]); // [B, 1, K]
         let anchor = mass * self.centres.val().unsqueeze_dim::<3>(0); // [B, D, K]
         let vlad = x.matmul(assign.swap_dims(1, 2)) - anchor; // [B, D, K]
         let vlad = l2_normalize(vlad, 1); // intra-normalisation over D
         let vlad = l2_normalize(vlad.reshape([b, d * k]), 1); // [B, D·K]
-        let out = self.hidden_norm.forward(vlad.matmul(self.hidden.val())); // [B, output]
+        let out = batch_norm(&self.hidden_norm, vlad.matmul(self.hidden.val()), false); // [B, output]
         self.gating.forward(out)
     }
 }

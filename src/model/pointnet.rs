@@ -5,9 +5,9 @@
 //! max-pooling over the points reduces the contiguous last axis — over the middle axis it was
 //! an order of magnitude slower on the CPU backends.
 
+use super::norm::batch_norm;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 /// A 1×1 convolution: the same affine map applied to every point, [B, C_in, N] → [B, C_out, N].
@@ -60,7 +60,7 @@ impl SharedMlp {
     /// [B, C_in, N] → [B, C_out, N].
     pub fn forward(&self, mut x: Tensor<3>) -> Tensor<3> {
         for (layer, norm) in self.layers.iter().zip(&self.norms) {
-            x = relu(norm.forward(layer.forward(x)));
+            x = batch_norm(norm, layer.forward(x), true);
         }
         x
     }
@@ -90,7 +90,7 @@ impl DenseStack {
     /// [B, C_in] → [B, C_out].
     pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
         for (layer, norm) in self.layers.iter().zip(&self.norms) {
-            x = relu(norm.forward(layer.forward(x)));
+            x = batch_norm(norm, layer.forward(x), true);
         }
         x
     }

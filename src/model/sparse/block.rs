@@ -3,6 +3,7 @@
 
 use super::conv::SparseConv3d;
 use super::tensor::SparseTensor;
+use crate::model::norm::batch_norm;
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::activation::relu;
@@ -10,14 +11,7 @@ use burn::tensor::Device;
 
 /// BatchNorm over the rows of a sparse tensor, then optionally ReLU.
 pub fn norm(bn: &BatchNorm, x: SparseTensor, activate: bool) -> SparseTensor {
-    x.map_features(|f| {
-        let f = bn.forward(f);
-        if activate {
-            relu(f)
-        } else {
-            f
-        }
-    })
+    x.map_features(|f| batch_norm(bn, f, activate))
 }
 
 /// Two 3³ convolutions with BatchNorm and a residual connection (a 1×1 convolution with

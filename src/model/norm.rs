@@ -1,0 +1,723 @@
+//! BatchNorm, optionally followed by ReLU, as one operation.
+//!
+//! Every backbone normalises its activations with BatchNorm, most of them then apply ReLU. Burn
+//! composes a training-mode BatchNorm out of about ten element-wise passes forward and a dozen
+//! backward (two of them transposing copies), and ReLU adds three more: on PointNetVLAD's
+//! [B, C, N] activations that was a third of a training step. On the flex backend this module
+//! runs both as one backend-extension operation: one pass for the batch statistics and one for
+//! the output, and two passes backward (the sums, then the input gradient). Other backends,
+//! and dtypes other than f32, take Burn's composition; both paths give the same numbers
+//! (tests below), and running statistics are updated exactly as `BatchNorm::forward` does.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Autodiff, Backend, DispatchDevice, Flex};
+use burn::nn::BatchNorm;
+use burn::tensor::activation::relu;
+use burn::tensor::{DType, Shape, Tensor};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Whether [`batch_norm`] may use the fused operation (on by default; `ccl bench --unfused`
+/// turns it off to time Burn's composition in the same build).
+static FUSED: AtomicBool = AtomicBool::new(true);
+
+/// Turns the fused operation on or off for the whole process.
+pub fn set_fused(enabled: bool) {
+    FUSED.store(enabled, Ordering::Relaxed);
+}
+
+/// Whether the fused operation is on.
+pub fn fused() -> bool {
+    FUSED.load(Ordering::Relaxed)
+}
+
+/// `relu(bn(x))` when `activate`, else `bn(x)`; x is [B, C, …] with C = `bn`'s features.
+pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> Tensor<D> {
+    let fuse = fusable(&x);
+    batch_norm_with(bn, x, activate, fuse)
+}
+
+fn batch_norm_with<const D: usize>(
+    bn: &BatchNorm,
+    x: Tensor<D>,
+    activate: bool,
+    fuse: bool,
+) -> Tensor<D> {
+    if !fuse {
+        let y = bn.forward(x);
+        return if activate { relu(y) } else { y };
+    }
+    let [channels] = bn.gamma.shape().dims();
+    assert_eq!(
+        x.dims()[1],
+        channels,
+        "batch norm over {channels} features got {:?}",
+        x.dims()
+    );
+    let autodiff = x.device().is_autodiff();
+    if autodiff && !bn.training.is_enabled() {
+        // A frozen layer on the training device: gradients still flow through it, with the
+        // running statistics, as Burn's composition records them.
+        let y = bn.forward(x);
+        return if activate { relu(y) } else { y };
+    }
+    if autodiff {
+        let (out, mean, variance) = <burn::backend::Dispatch as NormOps>::norm_train(
+            x.into_dispatch(),
+            bn.gamma.val().into_dispatch(),
+            bn.beta.val().into_dispatch(),
+            bn.epsilon,
+            activate,
+        );
+        let device = bn.gamma.device();
+        let mean = Tensor::<1>::from_dispatch(mean).detach();
+        let variance = Tensor::<1>::from_dispatch(variance).detach();
+        let m = bn.momentum;
+        let running_mean = bn.running_mean.value_sync().to_device(&device);
+        let running_var = bn.running_var.value_sync().to_device(&device);
+        bn.running_mean
+            .update((running_mean.mul_scalar(1.0 - m) + mean.mul_scalar(m)).detach());
+        bn.running_var
+            .update((running_var.mul_scalar(1.0 - m) + variance.mul_scalar(m)).detach());
+        Tensor::from_dispatch(out)
+    } else {
+        let device = x.device();
+        let out = <burn::backend::Dispatch as NormOps>::norm_eval(
+            x.into_dispatch(),
+            bn.gamma.val().into_dispatch(),
+            bn.beta.val().into_dispatch(),
+            bn.running_mean.value().to_device(&device).into_dispatch(),
+            bn.running_var.value().to_device(&device).into_dispatch(),
+            bn.epsilon,
+            activate,
+        );
+        Tensor::from_dispatch(out)
+    }
+}
+
+/// Whether the fused operation serves `x`: an f32 tensor on the flex backend.
+fn fusable<const D: usize>(x: &Tensor<D>) -> bool {
+    D >= 2
+        && fused()
+        && x.dtype() == DType::F32
+        && matches!(
+            x.device().as_dispatch().clone().inner(),
+            DispatchDevice::Flex(_)
+        )
+}
+
+/// The fused operations. Only flex implements them (and autodiff over flex); [`batch_norm`]
+/// sends every other backend through Burn's composition.
+#[backend_extension(Flex, Autodiff)]
+pub trait NormOps: Backend {
+    /// Training mode: the output and the batch's per-channel mean and biased variance.
+    fn norm_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+        activate: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Gradients of [`NormOps::norm_train`] for x, gamma and beta.
+    #[allow(clippy::too_many_arguments)]
+    fn norm_train_backward(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        variance: FloatTensor<Self>,
+        epsilon: f64,
+        activate: bool,
+        grad: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Inference mode: normalised by the running statistics.
+    fn norm_eval(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        variance: FloatTensor<Self>,
+        epsilon: f64,
+        activate: bool,
+    ) -> FloatTensor<Self>;
+}
+
+/// A contiguous f32 tensor viewed as [outer, channels, inner].
+struct Planes {
+    data: FlexTensor,
+    shape: Shape,
+    outer: usize,
+    channels: usize,
+    inner: usize,
+}
+
+impl Planes {
+    fn new(tensor: FlexTensor) -> Planes {
+        let data = if tensor.is_contiguous() {
+            tensor
+        } else {
+            tensor.to_contiguous()
+        };
+        let shape = data.layout().shape().clone();
+        Planes {
+            outer: shape[0],
+            channels: shape[1],
+            inner: shape.iter().skip(2).product(),
+            data,
+            shape,
+        }
+    }
+
+    fn values(&self) -> &[f32] {
+        let (start, end) = self
+            .data
+            .layout()
+            .contiguous_offsets()
+            .expect("made contiguous");
+        &self.data.storage::<f32>()[start..end]
+    }
+
+    /// Whether the result may be written over the data: nothing else holds it, and it is the
+    /// whole of its buffer.
+    fn reusable(&self) -> bool {
+        let n = self.shape.num_elements();
+        self.data.is_unique()
+            && self.data.layout().contiguous_offsets() == Some((0, n))
+            && self.data.storage::<f32>().len() == n
+    }
+
+    /// Samples per channel.
+    fn count(&self) -> f64 {
+        (self.outer * self.inner) as f64
+    }
+
+    /// Ranges of outer indices, a few per thread.
+    fn parts(&self) -> Vec<std::ops::Range<usize>> {
+        let chunk = self.outer.div_ceil(rayon::current_num_threads() * 4).max(1);
+        (0..self.outer)
+            .step_by(chunk)
+            .map(|o| o..(o + chunk).min(self.outer))
+            .collect()
+    }
+}
+
+fn vector(t: &FlexTensor) -> Vec<f32> {
+    t.to_contiguous().storage::<f32>().to_vec()
+}
+
+fn flex_vector(values: Vec<f32>) -> FlexTensor {
+    let n = values.len();
+    FlexTensor::from_data(burn::tensor::TensorData::new(values, [n]))
+}
+
+const LANES: usize = 16;
+
+/// Σ f(x, g) over two equally long rows, in 16 f32 lanes so that it vectorises; `f` must be
+/// a small closure over scalars.
+#[inline(always)]
+fn row_sums(xs: &[f32], gs: &[f32], f: impl Fn(f32, f32) -> (f32, f32)) -> (f64, f64) {
+    let (mut a, mut b) = ([0.0f32; LANES], [0.0f32; LANES]);
+    let (xc, gc) = (xs.chunks_exact(LANES), gs.chunks_exact(LANES));
+    let (xr, gr) = (xc.remainder(), gc.remainder());
+    for (x, g) in xc.zip(gc) {
+        for l in 0..LANES {
+            let (u, v) = f(x[l], g[l]);
+            a[l] += u;
+            b[l] += v;
+        }
+    }
+    let mut sa: f64 = a.iter().map(|&v| v as f64).sum();
+    let mut sb: f64 = b.iter().map(|&v| v as f64).sum();
+    for (&x, &g) in xr.iter().zip(gr) {
+        let (u, v) = f(x, g);
+        sa += u as f64;
+        sb += v as f64;
+    }
+    (sa, sb)
+}
+
+/// The per-channel constants of one normalisation: x̂ = (x − mean)·inv_std, the output
+/// y = x̂·gamma + beta = x·scale + offset (then ReLU when `activate`), and in the backward
+/// pass the channel's mean gradient and mean gradient·x̂.
+#[derive(Clone, Copy, Default)]
+struct Channel {
+    mean: f32,
+    inv_std: f32,
+    gamma: f32,
+    scale: f32,
+    offset: f32,
+    mean_grad: f32,
+    mean_grad_hat: f32,
+}
+
+impl Channel {
+    /// Every channel's constants; `inv_std` as Burn's BatchNorm computes it (f32).
+    fn all(
+        mean: &[f32],
+        variance: &[f32],
+        gamma: &FlexTensor,
+        beta: &FlexTensor,
+        epsilon: f64,
+    ) -> Vec<Channel> {
+        let (gamma, beta) = (vector(gamma), vector(beta));
+        (0..mean.len())
+            .map(|ch| {
+                let inv_std = 1.0 / (variance[ch] + epsilon as f32).sqrt();
+                let scale = inv_std * gamma[ch];
+                Channel {
+                    mean: mean[ch],
+                    inv_std,
+                    gamma: gamma[ch],
+                    scale,
+                    offset: beta[ch] - mean[ch] * scale,
+                    ..Channel::default()
+                }
+            })
+            .collect()
+    }
+
+    #[inline(always)]
+    fn output(&self, x: f32, activate: bool) -> f32 {
+        let y = x * self.scale + self.offset;
+        if activate {
+            y.max(0.0)
+        } else {
+            y
+        }
+    }
+
+    #[inline(always)]
+    fn hat(&self, x: f32) -> f32 {
+        (x - self.mean) * self.inv_std
+    }
+
+    /// The upstream gradient `g` where the output was not cut by ReLU, else 0.
+    #[inline(always)]
+    fn passed(&self, x: f32, g: f32, activate: bool) -> f32 {
+        if !activate || x * self.scale + self.offset > 0.0 {
+            g
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Per-channel Σ f(x, g, channel) over every sample of `x` and the same sample of `g`,
+/// accumulated in f64 across rows and threads.
+fn channel_sums(
+    x: &Planes,
+    g: &Planes,
+    channels: &[Channel],
+    f: impl Fn(f32, f32, &Channel) -> (f32, f32) + Sync,
+) -> (Vec<f64>, Vec<f64>) {
+    let (c, inner) = (x.channels, x.inner);
+    let (xv, gv) = (x.values(), g.values());
+    x.parts()
+        .into_par_iter()
+        .map(|part| {
+            let (mut a, mut b) = (vec![0.0f64; c], vec![0.0f64; c]);
+            let rows = part.start * c * inner..part.end * c * inner;
+            let (xs, gs) = (&xv[rows.clone()], &gv[rows]);
+            if inner == 1 {
+                // [M, C]: the channels are the contiguous axis.
+                for (xr, gr) in xs.chunks_exact(c).zip(gs.chunks_exact(c)) {
+                    for ch in 0..c {
+                        let (u, v) = f(xr[ch], gr[ch], &channels[ch]);
+                        a[ch] += u as f64;
+                        b[ch] += v as f64;
+                    }
+                }
+            } else {
+                for (k, (xr, gr)) in xs
+                    .chunks_exact(inner)
+                    .zip(gs.chunks_exact(inner))
+                    .enumerate()
+                {
+                    let ch = k % c;
+                    let channel = channels[ch];
+                    let (u, v) = row_sums(xr, gr, |x, g| f(x, g, &channel));
+                    a[ch] += u;
+                    b[ch] += v;
+                }
+            }
+            (a, b)
+        })
+        .reduce(
+            || (vec![0.0; c], vec![0.0; c]),
+            |(mut a, mut b), (x, y)| {
+                a.iter_mut().zip(x).for_each(|(a, x)| *a += x);
+                b.iter_mut().zip(y).for_each(|(b, y)| *b += y);
+                (a, b)
+            },
+        )
+}
+
+/// Sets every value t of `target` (of `shape`) to f(x, t, channel), x being the same sample
+/// of `source`, or t itself without a source.
+fn map_samples(
+    target: &mut FlexTensor,
+    source: Option<&Planes>,
+    (c, inner): (usize, usize),
+    channels: &[Channel],
+    f: impl Fn(f32, f32, &Channel) -> f32 + Sync,
+) {
+    // Whole [C, inner] groups per task, at least 16 k values.
+    let group = c * inner;
+    let rows = group * (16384 / group).max(1);
+    let values = target.storage_mut::<f32>();
+    let sources = source.map(Planes::values);
+    values
+        .par_chunks_mut(rows)
+        .enumerate()
+        .for_each(|(part, ts)| {
+            let start = part * rows;
+            let xs = sources.map(|s| &s[start..start + ts.len()]);
+            if inner == 1 {
+                for (r, tr) in ts.chunks_exact_mut(c).enumerate() {
+                    let xr = xs.map(|xs| &xs[r * c..(r + 1) * c]);
+                    for ch in 0..c {
+                        let t = tr[ch];
+                        tr[ch] = f(xr.map_or(t, |xr| xr[ch]), t, &channels[ch]);
+                    }
+                }
+            } else {
+                for (k, tr) in ts.chunks_exact_mut(inner).enumerate() {
+                    let channel = channels[(start / inner + k) % c];
+                    match xs {
+                        Some(xs) => {
+                            let xr = &xs[k * inner..(k + 1) * inner];
+                            tr.iter_mut()
+                                .zip(xr)
+                                .for_each(|(t, &x)| *t = f(x, *t, &channel));
+                        }
+                        None => tr.iter_mut().for_each(|t| *t = f(*t, *t, &channel)),
+                    }
+                }
+            }
+        });
+}
+
+/// A buffer for a result of `planes`' shape holding its values: `planes` itself when it is
+/// [reusable](Planes::reusable), else a copy.
+fn result_buffer(planes: Planes) -> FlexTensor {
+    if planes.reusable() {
+        planes.data
+    } else {
+        FlexTensor::from_data(burn::tensor::TensorData::new(
+            planes.values().to_vec(),
+            planes.shape.clone(),
+        ))
+    }
+}
+
+impl NormOps for Flex {
+    fn norm_train(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        epsilon: f64,
+        activate: bool,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let planes = Planes::new(x);
+        let (c, inner) = (planes.channels, planes.inner);
+        // Sums shifted by each channel's first value: one pass, and no cancellation.
+        let shifts: Vec<Channel> = (0..c)
+            .map(|ch| Channel {
+                mean: planes.values()[ch * inner],
+                ..Channel::default()
+            })
+            .collect();
+        let (shifted, squares) = channel_sums(&planes, &planes, &shifts, |x, _, k| {
+            let d = x - k.mean;
+            (d, d * d)
+        });
+        let m = planes.count();
+        let mean: Vec<f32> = (0..c)
+            .map(|ch| (shifts[ch].mean as f64 + shifted[ch] / m) as f32)
+            .collect();
+        let variance: Vec<f32> = (0..c)
+            .map(|ch| {
+                let d = shifted[ch] / m;
+                (squares[ch] / m - d * d).max(0.0) as f32
+            })
+            .collect();
+        let channels = Channel::all(&mean, &variance, &gamma, &beta, epsilon);
+        let mut out = FlexTensor::empty(planes.shape.clone(), DType::F32);
+        map_samples(&mut out, Some(&planes), (c, inner), &channels, |x, _, k| {
+            k.output(x, activate)
+        });
+        (out, flex_vector(mean), flex_vector(variance))
+    }
+
+    fn norm_train_backward(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        mean: FlexTensor,
+        variance: FlexTensor,
+        epsilon: f64,
+        activate: bool,
+        grad: FlexTensor,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let planes = Planes::new(x);
+        let (c, inner) = (planes.channels, planes.inner);
+        let mut channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
+        let grads = Planes::new(grad);
+        let (sum_grad, sum_grad_hat) = channel_sums(&planes, &grads, &channels, |x, g, k| {
+            let d = k.passed(x, g, activate);
+            (d, d * k.hat(x))
+        });
+        let m = planes.count();
+        for (k, (s, sh)) in channels.iter_mut().zip(sum_grad.iter().zip(&sum_grad_hat)) {
+            k.mean_grad = (s / m) as f32;
+            k.mean_grad_hat = (sh / m) as f32;
+        }
+        let mut x_grad = result_buffer(grads);
+        map_samples(
+            &mut x_grad,
+            Some(&planes),
+            (c, inner),
+            &channels,
+            |x, g, k| {
+                let d = k.passed(x, g, activate);
+                k.gamma * k.inv_std * (d - k.mean_grad - k.hat(x) * k.mean_grad_hat)
+            },
+        );
+        let to_f32 = |v: Vec<f64>| v.into_iter().map(|s| s as f32).collect::<Vec<_>>();
+        (
+            x_grad,
+            flex_vector(to_f32(sum_grad_hat)),
+            flex_vector(to_f32(sum_grad)),
+        )
+    }
+
+    fn norm_eval(
+        x: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        mean: FlexTensor,
+        variance: FlexTensor,
+        epsilon: f64,
+        activate: bool,
+    ) -> FlexTensor {
+        let planes = Planes::new(x);
+        let (c, inner) = (planes.channels, planes.inner);
+        let channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
+        let mut out = result_buffer(planes);
+        map_samples(&mut out, None, (c, inner), &channels, |_, t, k| {
+            k.output(t, activate)
+        });
+        out
+    }
+}
+
+#[derive(Debug)]
+struct NormTrainBackward;
+
+impl<B: NormOps> Backward<B, 3> for NormTrainBackward {
+    /// x, gamma, beta, batch mean, batch variance, epsilon, activate.
+    type State = (
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        f64,
+        bool,
+    );
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x, gamma, beta, mean, variance, epsilon, activate) = ops.state;
+        let (x_grad, gamma_grad, beta_grad) =
+            B::norm_train_backward(x, gamma, beta, mean, variance, epsilon, activate, grad);
+        for (node, value) in [
+            (node_x, x_grad),
+            (node_gamma, gamma_grad),
+            (node_beta, beta_grad),
+        ] {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, value);
+            }
+        }
+    }
+}
+
+impl<B: NormOps, C: CheckpointStrategy> NormOps for Autodiff<B, C> {
+    fn norm_train(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+        activate: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (px, pg, pb) = (
+            x.primitive().clone(),
+            gamma.primitive().clone(),
+            beta.primitive().clone(),
+        );
+        let (out, mean, variance) =
+            B::norm_train(px.clone(), pg.clone(), pb.clone(), epsilon, activate);
+        let constant = |t: FloatTensor<B>| <Self as burn::backend::AutodiffBackend>::from_inner(t);
+        let out = match NormTrainBackward
+            .prepare::<C>([x.node(), gamma.node(), beta.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(
+                (
+                    px,
+                    pg,
+                    pb,
+                    mean.clone(),
+                    variance.clone(),
+                    epsilon,
+                    activate,
+                ),
+                out,
+            ),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        };
+        (out, constant(mean), constant(variance))
+    }
+
+    fn norm_train_backward(
+        _x: FloatTensor<Self>,
+        _gamma: FloatTensor<Self>,
+        _beta: FloatTensor<Self>,
+        _mean: FloatTensor<Self>,
+        _variance: FloatTensor<Self>,
+        _epsilon: f64,
+        _activate: bool,
+        _grad: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("the backward of the fused batch norm is not differentiated again")
+    }
+
+    fn norm_eval(
+        _x: FloatTensor<Self>,
+        _gamma: FloatTensor<Self>,
+        _beta: FloatTensor<Self>,
+        _mean: FloatTensor<Self>,
+        _variance: FloatTensor<Self>,
+        _epsilon: f64,
+        _activate: bool,
+    ) -> FloatTensor<Self> {
+        unreachable!("batch_norm normalises by running statistics off the autodiff device only")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::{Module, Param};
+    use burn::nn::BatchNormConfig;
+    use burn::tensor::{Device, Distribution};
+
+    fn assert_close(a: Tensor<1>, b: Tensor<1>, what: &str) {
+        let (a, b) = (
+            a.into_data().try_to_vec::<f32>().unwrap(),
+            b.into_data().try_to_vec::<f32>().unwrap(),
+        );
+        assert_eq!(a.len(), b.len(), "{what}");
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+                "{what}[{i}]: fused {x}, composed {y}"
+            );
+        }
+    }
+
+    /// Output, input gradient, gamma and beta gradients and running statistics after one
+    /// training step, then the inference output, for the fused or the composed path.
+    fn run<const D: usize>(shape: [usize; D], activate: bool, fuse: bool) -> Vec<Tensor<1>> {
+        let device = Device::flex();
+        device.seed(3);
+        let train = device.clone().autodiff();
+        let channels = shape[1];
+        let mut bn = BatchNormConfig::new(channels).init(&train);
+        bn.gamma = Param::from_tensor(Tensor::random(
+            [channels],
+            Distribution::Uniform(-1.5, 1.5),
+            &train,
+        ));
+        bn.beta = Param::from_tensor(Tensor::random(
+            [channels],
+            Distribution::Normal(0.0, 0.5),
+            &train,
+        ));
+        let x = Tensor::<D>::random(shape, Distribution::Normal(0.7, 2.0), &device);
+        let weights = Tensor::<D>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+        let xt = Tensor::<D>::from_inner(x.clone()).require_grad();
+        let y = batch_norm_with(&bn, xt.clone(), activate, fuse);
+        let grads = (y.clone() * Tensor::from_inner(weights)).sum().backward();
+        let flat = |t: Tensor<D>| t.reshape([shape.iter().product::<usize>()]);
+        let eval = bn.valid();
+        let inference = batch_norm_with(&eval, x, activate, fuse);
+        vec![
+            flat(y.inner()),
+            flat(xt.grad(&grads).unwrap()),
+            bn.gamma.grad(&grads).unwrap(),
+            bn.beta.grad(&grads).unwrap(),
+            bn.running_mean.value().inner(),
+            bn.running_var.value().inner(),
+            flat(inference),
+        ]
+    }
+
+    fn agree<const D: usize>(shape: [usize; D], activate: bool) {
+        let names = [
+            "output",
+            "x grad",
+            "gamma grad",
+            "beta grad",
+            "running mean",
+            "running var",
+            "inference",
+        ];
+        for ((fused, composed), name) in run(shape, activate, true)
+            .into_iter()
+            .zip(run(shape, activate, false))
+            .zip(names)
+        {
+            assert_close(
+                fused,
+                composed,
+                &format!("{shape:?} relu={activate} {name}"),
+            );
+        }
+    }
+
+    #[test]
+    fn fused_norm_equals_burns_composition_forward_and_backward() {
+        agree([4, 6, 33], true);
+        agree([4, 6, 33], false);
+        agree([57, 5], true);
+        agree([57, 5], false);
+        agree([2, 3, 4, 5], true);
+        // Several tasks per pass, and rows that do not fill the vector lanes.
+        agree([3, 7, 2001], true);
+        agree([5003, 3], true);
+    }
+
+    #[test]
+    fn only_f32_flex_tensors_are_fused() {
+        let x = Tensor::<3>::zeros([2, 3, 4], &Device::flex());
+        assert!(fusable(&x));
+        assert!(fusable(&Tensor::<3>::zeros(
+            [2, 3, 4],
+            &Device::flex().autodiff()
+        )));
+        #[allow(deprecated)]
+        let ndarray = Device::ndarray();
+        assert!(!fusable(&Tensor::<3>::zeros([2, 3, 4], &ndarray)));
+    }
+}
