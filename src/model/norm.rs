@@ -404,16 +404,26 @@ fn map_samples(
         });
 }
 
+/// A new tensor of zeros. (`FlexTensor::empty` allocates zeroed bytes and then copies them
+/// to enforce an alignment f32 does not need: two passes instead of none.)
+fn zeros(shape: &Shape) -> FlexTensor {
+    let values = vec![0.0f32; shape.num_elements()];
+    FlexTensor::new(
+        burn::backend::Bytes::from_elems(values),
+        burn::backend::flex::Layout::contiguous(shape.clone()),
+        DType::F32,
+    )
+}
+
 /// A buffer for a result of `planes`' shape holding its values: `planes` itself when it is
 /// [reusable](Planes::reusable), else a copy.
 fn result_buffer(planes: Planes) -> FlexTensor {
     if planes.reusable() {
         planes.data
     } else {
-        FlexTensor::from_data(burn::tensor::TensorData::new(
-            planes.values().to_vec(),
-            planes.shape.clone(),
-        ))
+        let mut copy = zeros(&planes.shape);
+        copy.storage_mut::<f32>().copy_from_slice(planes.values());
+        copy
     }
 }
 
@@ -449,7 +459,7 @@ impl NormOps for Flex {
             })
             .collect();
         let channels = Channel::all(&mean, &variance, &gamma, &beta, epsilon);
-        let mut out = FlexTensor::empty(planes.shape.clone(), DType::F32);
+        let mut out = zeros(&planes.shape);
         map_samples(&mut out, Some(&planes), (c, inner), &channels, |x, _, k| {
             k.output(x, activate)
         });
