@@ -641,7 +641,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    keep_freed_memory();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -657,14 +656,3 @@ fn main() -> std::process::ExitCode {
 /// training step), mimalloc keeps and reuses them.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-/// mimalloc's `purge_delay` option (its index in `mi_option_t`, mimalloc 3).
-const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-
-/// Never hands freed pages back to the kernel: a training step frees and reallocates the same
-/// large activation buffers every batch, and each purge made the kernel zero them again on the
-/// next touch (a tenth of a PointNetVLAD step). The process keeps its peak footprint instead.
-fn keep_freed_memory() {
-    // SAFETY: sets a process-wide option before any thread of ours allocates concurrently.
-    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
-}
