@@ -6,7 +6,6 @@
 //! in [`REGISTRY`]. Everything else (training, experiments, bench, summary) finds it by name.
 
 pub mod checkpoint;
-pub mod conv1x1;
 pub mod encoder;
 pub mod head;
 pub mod logg3d;

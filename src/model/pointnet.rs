@@ -5,7 +5,6 @@
 //! max-pooling over the points reduces the contiguous last axis — over the middle axis it was
 //! an order of magnitude slower on the CPU backends.
 
-use super::conv1x1::conv1x1;
 use super::norm::batch_norm;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
@@ -33,7 +32,8 @@ impl PointwiseConv {
     }
 
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        conv1x1(x, self.weight.val(), self.bias.val())
+        let [o, _] = self.weight.dims();
+        self.weight.val().unsqueeze_dim::<3>(0).matmul(x) + self.bias.val().reshape([1, o, 1])
     }
 }
 
