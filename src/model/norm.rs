@@ -100,10 +100,11 @@ fn batch_norm_with<const D: usize>(
     }
 }
 
-/// Whether the fused operation serves `x`: an f32 tensor on the flex backend.
+/// Whether the fused operation serves `x`: a non-empty f32 tensor on the flex backend.
 fn fusable<const D: usize>(x: &Tensor<D>) -> bool {
     D >= 2
         && fused()
+        && x.shape().num_elements() > 0
         && x.dtype() == DType::F32
         && matches!(
             x.device().as_dispatch().clone().inner(),
@@ -719,7 +720,7 @@ mod tests {
     }
 
     #[test]
-    fn only_f32_flex_tensors_are_fused() {
+    fn only_non_empty_f32_flex_tensors_are_fused() {
         let x = Tensor::<3>::zeros([2, 3, 4], &Device::flex());
         assert!(fusable(&x));
         assert!(fusable(&Tensor::<3>::zeros(
@@ -729,5 +730,6 @@ mod tests {
         #[allow(deprecated)]
         let ndarray = Device::ndarray();
         assert!(!fusable(&Tensor::<3>::zeros([2, 3, 4], &ndarray)));
+        assert!(!fusable(&Tensor::<3>::zeros([0, 3, 4], &Device::flex())));
     }
 }
