@@ -38,20 +38,29 @@ pub fn fused() -> bool {
 
 /// `relu(bn(x))` when `activate`, else `bn(x)`; x is [B, C, …] with C = `bn`'s features.
 pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> Tensor<D> {
-    let fuse = fusable(&x);
-    batch_norm_with(bn, x, activate, fuse)
+    // A frozen layer on the training device still passes gradients, through the running
+    // statistics, as Burn's composition records them.
+    let frozen = x.device().is_autodiff() && !bn.training.is_enabled();
+    if fusable(&x) && !frozen {
+        fused_norm(bn, x, activate)
+    } else {
+        composed(bn, x, activate)
+    }
 }
 
-fn batch_norm_with<const D: usize>(
-    bn: &BatchNorm,
-    x: Tensor<D>,
-    activate: bool,
-    fuse: bool,
-) -> Tensor<D> {
-    if !fuse {
-        let y = bn.forward(x);
-        return if activate { relu(y) } else { y };
+/// Burn's BatchNorm, then ReLU.
+fn composed<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> Tensor<D> {
+    let y = bn.forward(x);
+    if activate {
+        relu(y)
+    } else {
+        y
     }
+}
+
+/// The fused operation: batch statistics (and the running-statistics update) on the autodiff
+/// device, running statistics off it.
+fn fused_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> Tensor<D> {
     let [channels] = bn.gamma.shape().dims();
     assert_eq!(
         x.dims()[1],
@@ -59,14 +68,7 @@ fn batch_norm_with<const D: usize>(
         "batch norm over {channels} features got {:?}",
         x.dims()
     );
-    let autodiff = x.device().is_autodiff();
-    if autodiff && !bn.training.is_enabled() {
-        // A frozen layer on the training device: gradients still flow through it, with the
-        // running statistics, as Burn's composition records them.
-        let y = bn.forward(x);
-        return if activate { relu(y) } else { y };
-    }
-    if autodiff {
+    if x.device().is_autodiff() {
         let (out, mean, variance) = <burn::backend::Dispatch as NormOps>::norm_train(
             x.into_dispatch(),
             bn.gamma.val().into_dispatch(),
@@ -215,7 +217,17 @@ fn vector(t: &FlexTensor) -> Vec<f32> {
 
 fn flex_vector(values: Vec<f32>) -> FlexTensor {
     let n = values.len();
-    FlexTensor::from_data(burn::tensor::TensorData::new(values, [n]))
+    flex_tensor(values, Shape::new([n]))
+}
+
+/// A contiguous tensor owning `values`. (`FlexTensor::empty` and `from_data` copy their bytes
+/// again to enforce an alignment f32 does not need.)
+fn flex_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::new(
+        burn::backend::Bytes::from_elems(values),
+        burn::backend::flex::Layout::contiguous(shape),
+        DType::F32,
+    )
 }
 
 const LANES: usize = 16;
@@ -360,8 +372,8 @@ fn channel_sums(
         )
 }
 
-/// Sets every value t of `target` (of `shape`) to f(x, t, channel), x being the same sample
-/// of `source`, or t itself without a source.
+/// Sets every value t of `target` ([outer, c, inner]) to f(x, t, channel), x being the same
+/// sample of `source`, or t itself without a source.
 fn map_samples(
     target: &mut FlexTensor,
     source: Option<&Planes>,
@@ -405,26 +417,13 @@ fn map_samples(
         });
 }
 
-/// A new tensor of zeros. (`FlexTensor::empty` allocates zeroed bytes and then copies them
-/// to enforce an alignment f32 does not need: two passes instead of none.)
-fn zeros(shape: &Shape) -> FlexTensor {
-    let values = vec![0.0f32; shape.num_elements()];
-    FlexTensor::new(
-        burn::backend::Bytes::from_elems(values),
-        burn::backend::flex::Layout::contiguous(shape.clone()),
-        DType::F32,
-    )
-}
-
 /// A buffer for a result of `planes`' shape holding its values: `planes` itself when it is
 /// [reusable](Planes::reusable), else a copy.
 fn result_buffer(planes: Planes) -> FlexTensor {
     if planes.reusable() {
         planes.data
     } else {
-        let mut copy = zeros(&planes.shape);
-        copy.storage_mut::<f32>().copy_from_slice(planes.values());
-        copy
+        flex_tensor(planes.values().to_vec(), planes.shape.clone())
     }
 }
 
@@ -460,7 +459,7 @@ impl NormOps for Flex {
             })
             .collect();
         let channels = Channel::all(&mean, &variance, &gamma, &beta, epsilon);
-        let mut out = zeros(&planes.shape);
+        let mut out = flex_tensor(vec![0.0; planes.shape.num_elements()], planes.shape.clone());
         map_samples(&mut out, Some(&planes), (c, inner), &channels, |x, _, k| {
             k.output(x, activate)
         });
@@ -668,11 +667,18 @@ mod tests {
         let x = Tensor::<D>::random(shape, Distribution::Normal(0.7, 2.0), &device);
         let weights = Tensor::<D>::random(shape, Distribution::Normal(0.0, 1.0), &device);
         let xt = Tensor::<D>::from_inner(x.clone()).require_grad();
-        let y = batch_norm_with(&bn, xt.clone(), activate, fuse);
+        let norm = |bn: &BatchNorm, x| {
+            if fuse {
+                fused_norm(bn, x, activate)
+            } else {
+                composed(bn, x, activate)
+            }
+        };
+        let y = norm(&bn, xt.clone());
         let grads = (y.clone() * Tensor::from_inner(weights)).sum().backward();
         let flat = |t: Tensor<D>| t.reshape([shape.iter().product::<usize>()]);
         let eval = bn.valid();
-        let inference = batch_norm_with(&eval, x, activate, fuse);
+        let inference = norm(&eval, x);
         vec![
             flat(y.inner()),
             flat(xt.grad(&grads).unwrap()),
