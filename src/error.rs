@@ -42,6 +42,15 @@ impl Error {
         }
     }
 
+    /// A CSV reader's error: I/O stays I/O, the rest (ragged rows, bad UTF-8) is a format error.
+    pub fn csv(path: impl AsRef<Path>, e: csv::Error) -> Self {
+        let message = e.to_string();
+        match e.into_kind() {
+            csv::ErrorKind::Io(io) => Error::io(path, io),
+            _ => Error::format(path, message),
+        }
+    }
+
     pub fn config(path: impl AsRef<Path>, message: impl Into<String>) -> Self {
         Error::Config {
             path: path.as_ref().to_path_buf(),

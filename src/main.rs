@@ -116,6 +116,14 @@ enum Command {
         #[arg(long, value_enum)]
         backend: Option<BackendKind>,
     },
+    /// mR@1, mIR@1, F and the tracker F of a recall matrix CSV (the layout of a cell's
+    /// `recall_matrix.csv`: `after_step,<environment>,…`, a row per step, `-` where untested).
+    Metrics {
+        matrix: PathBuf,
+        /// Print the four numbers as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Inspect the registered backbones.
     Model {
         #[command(subcommand)]
@@ -380,6 +388,23 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 r.megabytes_per_second(),
                 r.protocol.display()
             );
+        }
+        Command::Metrics { matrix, json } => {
+            let scores = ccl::eval::matrix_file::MatrixFile::read(&matrix)?.scores();
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string(&scores).expect("scores serialise")
+                );
+            } else {
+                println!(
+                    "mR@1 {:.2}  mIR@1 {:.2}  F {:.2}  tracker F {:.2}",
+                    scores.mean_recall_at_1,
+                    scores.mir_at_1,
+                    scores.forgetting,
+                    scores.forgetting_tracker
+                );
+            }
         }
         Command::Report {
             results,

@@ -61,6 +61,22 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     }
     let csv = std::fs::read_to_string(dir.join("recall_matrix.csv")).unwrap();
     assert_eq!(csv.lines().count(), 5);
+    // `ccl metrics` scores the cell's own matrix file as the run did (the file rounds to 0.01).
+    let (code, stdout, stderr) = common::ccl(&[
+        "metrics",
+        dir.join("recall_matrix.csv").to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let scored: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    for (key, want) in [
+        ("mean_recall_at_1", cell.mean_recall_at_1),
+        ("mir_at_1", cell.mir_at_1),
+        ("forgetting", cell.forgetting),
+        ("forgetting_tracker", cell.forgetting_tracker),
+    ] {
+        assert!((scored[key].as_f64().unwrap() - want).abs() < 0.01, "{key}");
+    }
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     let c = &json["cells"][0];
@@ -131,8 +147,29 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     std::fs::copy(out.join("config.toml"), partial.join("config.toml")).unwrap();
     let mut json = json.clone();
     json["cells"].as_array_mut().unwrap().remove(1);
+    // Results written before mIR@1 and the tracker F existed gain them from their matrices.
+    let full = json.clone();
+    for c in json["cells"].as_array_mut().unwrap() {
+        let c = c.as_object_mut().unwrap();
+        assert!(c["mir_at_1"].as_f64().unwrap() > 0.0);
+        c.remove("mir_at_1");
+        c.remove("forgetting_tracker");
+    }
     std::fs::write(partial.join("results.json"), json.to_string()).unwrap();
     let r = ccl::experiment::figures::report(&partial, &device, true).unwrap();
+    let rescored: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(partial.join("results.json")).unwrap())
+            .unwrap();
+    assert_eq!(rescored["cells"], full["cells"]);
+    let cell_metrics: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(partial.join("cells/e__pointnetvlad-small__s1/metrics.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        cell_metrics["forgetting_tracker"],
+        full["cells"][1]["forgetting_tracker"]
+    );
     assert_eq!(r.missing_cells, ["incloud / pointnetvlad-small / seed 1"]);
     assert!(
         r.skipped.iter().any(|s| s.contains("no checkpoint")),

@@ -127,10 +127,10 @@ pub fn read_locations(
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
         .from_path(&csv_path)
-        .map_err(|e| csv_error(&csv_path, e))?;
+        .map_err(|e| Error::csv(&csv_path, e))?;
     let headers = reader
         .headers()
-        .map_err(|e| csv_error(&csv_path, e))?
+        .map_err(|e| Error::csv(&csv_path, e))?
         .clone();
     let column = |name: &str| {
         headers.iter().position(|h| h == name).ok_or_else(|| {
@@ -150,7 +150,7 @@ pub fn read_locations(
     );
     let mut out = vec![];
     for (line, record) in reader.records().enumerate() {
-        let record = record.map_err(|e| csv_error(&csv_path, e))?;
+        let record = record.map_err(|e| Error::csv(&csv_path, e))?;
         let field = |c: usize| record.get(c).unwrap_or("");
         let row = line + 2;
         let timestamp: i64 = field(ct).parse().map_err(|_| {
@@ -193,16 +193,6 @@ pub fn read_locations(
         });
     }
     Ok(out)
-}
-
-fn csv_error(path: &Path, e: csv::Error) -> Error {
-    match e.kind() {
-        csv::ErrorKind::Io(_) => match e.into_kind() {
-            csv::ErrorKind::Io(io) => Error::io(path, io),
-            _ => unreachable!(),
-        },
-        _ => Error::format(path, e.to_string()),
-    }
 }
 
 /// Reads a submap: exactly `points` float64 triples, all finite.

@@ -5,6 +5,7 @@ pub mod benchmark;
 pub mod export;
 pub mod knn;
 pub mod learned;
+pub mod matrix_file;
 pub mod metrics;
 pub mod recall;
 pub mod scancontext;

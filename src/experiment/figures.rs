@@ -10,7 +10,7 @@
 //! - `figures/tsne-<backbone>`: descriptors of the first two environments after steps 1 and 2.
 
 use super::config::Experiment;
-use super::report::{mean_std, table, CellResult, RESULTS_FORMAT};
+use super::report::{mean_std, write_reports, CellResult, RESULTS_FORMAT};
 use super::transfer::TransferMatrix;
 use crate::data::environment::{load_all, LoadParts};
 use crate::data::protocol::Protocol;
@@ -38,7 +38,9 @@ pub struct ReportOutcome {
     pub skipped: Vec<String>,
 }
 
-fn read_results(dir: &Path) -> Result<(Experiment, Vec<CellResult>)> {
+/// An experiment's configuration, benchmark identity and cells, each cell rescored from its
+/// recall matrix (results written before a metric existed gain it).
+fn read_results(dir: &Path) -> Result<(Experiment, String, Vec<CellResult>)> {
     let path = dir.join("results.json");
     let text = std::fs::read_to_string(&path).at(&path)?;
     let json: serde_json::Value =
@@ -55,10 +57,15 @@ fn read_results(dir: &Path) -> Result<(Experiment, Vec<CellResult>)> {
             ))
         }
     }
-    let cells: Vec<CellResult> = serde_json::from_value(json["cells"].clone())
+    let mut cells: Vec<CellResult> = serde_json::from_value(json["cells"].clone())
         .map_err(|e| Error::format(&path, format!("cells: {e}")))?;
+    cells.iter_mut().for_each(CellResult::rescore);
+    let benchmark = json["benchmark"]
+        .as_str()
+        .ok_or_else(|| Error::format(&path, "`benchmark` is missing or not a string"))?
+        .to_string();
     let (exp, _) = Experiment::load_resolved(&dir.join("config.toml"))?;
-    Ok((exp, cells))
+    Ok((exp, benchmark, cells))
 }
 
 fn cell_dir(dir: &Path, c: &CellResult) -> PathBuf {
@@ -356,7 +363,7 @@ fn generalisation(exp: &Experiment, cells: &[CellResult]) -> String {
 
 /// Writes every table and figure of the results folder `dir`.
 pub fn report(dir: &Path, device: &Device, with_tsne: bool) -> Result<ReportOutcome> {
-    let (exp, cells) = read_results(dir)?;
+    let (exp, benchmark, cells) = read_results(dir)?;
     let mut outcome = ReportOutcome::default();
     for v in &exp.cell_variants() {
         for b in &exp.all_backbones() {
@@ -372,9 +379,10 @@ pub fn report(dir: &Path, device: &Device, with_tsne: bool) -> Result<ReportOutc
             }
         }
     }
-    let table_path = dir.join("table.md");
-    write_atomic(&table_path, table(&exp, &cells).as_bytes())?;
-    outcome.files.push(table_path);
+    write_reports(dir, &exp, &benchmark, &cells)?;
+    outcome
+        .files
+        .extend(["results.json", "table.md"].map(|f| dir.join(f)));
 
     let figures = dir.join("figures");
     let mut md = format!("# {} — report\n\n{}\n\n", exp.name, exp.description.trim());

@@ -4,6 +4,7 @@
 
 use super::config::{recipe_label, Experiment, Recipe};
 use crate::error::Result;
+use crate::eval::metrics::{Scores, JOINT};
 use crate::fsutil::write_atomic;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -27,7 +28,14 @@ pub struct CellResult {
     pub recall_matrix: Vec<Vec<f64>>,
     pub recall_at_1_percent: Vec<Vec<Option<f64>>>,
     pub mean_recall_at_1: f64,
+    /// mIR@1: the mean over the steps of the recall on the environments learnt so far.
+    #[serde(default)]
+    pub mir_at_1: f64,
+    /// Textbook forgetting (Chaudhry et al.).
     pub forgetting: f64,
+    /// Forgetting as the published tables compute it (InCloud's tracker).
+    #[serde(default)]
+    pub forgetting_tracker: f64,
     /// Memory pairs per environment after each step (empty rows without memory).
     pub memory: Vec<Vec<usize>>,
     pub train_seconds: f64,
@@ -77,7 +85,7 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
     if exp.sweep.is_some() {
         s += &sweep_table(exp, cells);
     }
-    s += "| variant | backbone | mR@1 | F | seeds |\n|---|---|---|---|---|\n";
+    s += "| variant | backbone | mR@1 | mIR@1 | F | F (tracker) | seeds |\n|---|---|---|---|---|---|---|\n";
     for v in &exp.cell_variants() {
         for b in &exp.all_backbones() {
             let group: Vec<&CellResult> = cells
@@ -87,18 +95,26 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
             if group.is_empty() {
                 continue;
             }
-            let (m, ms) = mean_std(&group.iter().map(|c| c.mean_recall_at_1).collect::<Vec<_>>());
-            let (f, fs) = mean_std(&group.iter().map(|c| c.forgetting).collect::<Vec<_>>());
+            let stat = |metric: fn(&CellResult) -> f64| {
+                let (m, sd) = mean_std(&group.iter().map(|c| metric(c)).collect::<Vec<_>>());
+                format!("{m:.1} ± {sd:.1}")
+            };
             // One training step (joint training) forgets nothing by construction.
-            let f = if group[0].steps.len() < 2 {
-                "—".to_string()
-            } else {
-                format!("{f:.1} ± {fs:.1}")
+            let forgot = |metric: fn(&CellResult) -> f64| {
+                if group[0].steps.len() < 2 {
+                    "—".to_string()
+                } else {
+                    stat(metric)
+                }
             };
             s += &format!(
-                "| {} | {} | {m:.1} ± {ms:.1} | {f} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} |\n",
                 v.name,
                 b,
+                stat(|c| c.mean_recall_at_1),
+                stat(|c| c.mir_at_1),
+                forgot(|c| c.forgetting),
+                forgot(|c| c.forgetting_tracker),
                 group.len()
             );
         }
@@ -123,14 +139,25 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
             );
         }
         s += &format!(
-            "\nmR@1 {:.1}, F {:.1}, training {:.0} s\n",
-            c.mean_recall_at_1, c.forgetting, c.train_seconds
+            "\nmR@1 {:.1}, mIR@1 {:.1}, F {:.1}, tracker F {:.1}, training {:.0} s\n",
+            c.mean_recall_at_1, c.mir_at_1, c.forgetting, c.forgetting_tracker, c.train_seconds
         );
     }
     s
 }
 
 impl CellResult {
+    /// Computes mR@1, mIR@1 and both forgetting figures from the recall matrix, so that
+    /// results written before a metric existed gain it without retraining.
+    pub fn rescore(&mut self) {
+        let joint = self.steps.len() == 1 && self.steps[0] == JOINT;
+        let s = Scores::of(&self.recall_matrix, joint);
+        self.mean_recall_at_1 = s.mean_recall_at_1;
+        self.mir_at_1 = s.mir_at_1;
+        self.forgetting = s.forgetting;
+        self.forgetting_tracker = s.forgetting_tracker;
+    }
+
     /// The cell's folder under `cells/`.
     pub fn dir_name(&self) -> String {
         super::runner::cell_name(
@@ -229,6 +256,19 @@ pub fn write_reports(
     for c in cells {
         let dir = out.join("cells").join(c.dir_name());
         write_atomic(&dir.join("recall_matrix.csv"), matrix_csv(c).as_bytes())?;
+        if c.trained_on.is_some() {
+            continue; // one step of a transfer matrix: no continual metrics
+        }
+        let scores = serde_json::json!({
+            "mean_recall_at_1": c.mean_recall_at_1,
+            "mir_at_1": c.mir_at_1,
+            "forgetting": c.forgetting,
+            "forgetting_tracker": c.forgetting_tracker,
+        });
+        write_atomic(
+            &dir.join("metrics.json"),
+            (serde_json::to_string_pretty(&scores).unwrap() + "\n").as_bytes(),
+        )?;
     }
     let json = serde_json::json!({
         "format": RESULTS_FORMAT,

@@ -10,7 +10,7 @@ use crate::data::protocol::Protocol;
 use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
 use crate::eval::learned::evaluate_held_out;
-use crate::eval::metrics::{forgetting, mean_recall};
+use crate::eval::metrics::JOINT;
 use crate::fsutil::write_atomic;
 use crate::learn::dataset::TrainingSet;
 use crate::learn::learner::{init_backbone, ContinualLearner, TrainLog};
@@ -525,7 +525,7 @@ fn cell_steps(c: &CellContext) -> Vec<String> {
     if let Some(on) = &c.trained_on {
         vec![on.clone()]
     } else if c.variant.strategy().joint {
-        vec!["joint".into()]
+        vec![JOINT.into()]
     } else {
         let n = c.exp.steps.unwrap_or(c.envs.len());
         c.envs.iter().take(n).map(|e| e.spec.name.clone()).collect()
@@ -685,15 +685,17 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
 
 fn cell_result(c: &CellContext, steps: Vec<String>, records: &[StepRecord]) -> CellResult {
     let matrix: Vec<Vec<f64>> = records.iter().map(|r| r.recall_at_1.clone()).collect();
-    CellResult {
+    let mut cell = CellResult {
         variant: c.variant.name.clone(),
         backbone: c.backbone.to_string(),
         seed: c.seed,
         trained_on: c.trained_on.clone(),
         environments: c.envs.iter().map(|e| e.spec.name.clone()).collect(),
         steps,
-        mean_recall_at_1: mean_recall(&matrix),
-        forgetting: forgetting(&matrix),
+        mean_recall_at_1: 0.0,
+        mir_at_1: 0.0,
+        forgetting: 0.0,
+        forgetting_tracker: 0.0,
         recall_at_1_percent: records
             .iter()
             .map(|r| r.recall_at_1_percent.clone())
@@ -701,5 +703,7 @@ fn cell_result(c: &CellContext, steps: Vec<String>, records: &[StepRecord]) -> C
         recall_matrix: matrix,
         memory: records.iter().map(|r| r.memory.clone()).collect(),
         train_seconds: records.iter().map(|r| r.train_seconds).sum(),
-    }
+    };
+    cell.rescore();
+    cell
 }

@@ -191,7 +191,9 @@ mod tests {
             recall_matrix: vec![row],
             recall_at_1_percent: vec![vec![None, None]],
             mean_recall_at_1: 0.0,
+            mir_at_1: 0.0,
             forgetting: 0.0,
+            forgetting_tracker: 0.0,
             memory: vec![vec![]],
             train_seconds: 0.0,
         }

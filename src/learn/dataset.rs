@@ -86,7 +86,7 @@ impl TrainingSet {
             .map(|(e, t)| (e.training.clouds.clone(), t.clone()))
             .collect();
         let n = parts.len();
-        TrainingSet::from_parts("joint".into(), parts, n)
+        TrainingSet::from_parts(crate::eval::metrics::JOINT.into(), parts, n)
     }
 
     pub fn len(&self) -> usize {
