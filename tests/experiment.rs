@@ -50,6 +50,14 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         vec![vec![16], vec![8, 8], vec![5, 6, 5], vec![4, 4, 4, 4]]
     );
     assert_eq!(cells[3].steps, ["joint"]);
+    // InCloud here runs LifelongPR's greedy memory: scored pairs, timed on every step.
+    let incloud = out.join("cells/incloud__pointnetvlad-small__s1");
+    let bank = ccl::learn::memory::MemoryBank::load(&incloud.join("step3.memory.json")).unwrap();
+    assert_eq!(bank.composition(), cells[1].memory[3]);
+    assert!(bank.pairs.iter().all(|p| p.score.is_some()));
+    let row: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(incloud.join("row3.json")).unwrap()).unwrap();
+    assert!(row["memory_seconds"].as_f64().unwrap() > 0.0);
     assert!(cells[0].memory.iter().all(Vec::is_empty));
     let cell = &cells[0];
     for f in ["table.md", "results.json", "config.toml", "log.txt"] {
@@ -310,6 +318,27 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
 
 #[test]
 fn unsupported_variants_and_bad_keys_are_refused() {
+    for (variant, expected) in [
+        (
+            "name = \"x\"\nmemory = \"replay\"\ndistillation = \"structure-aware\"\nselection = \"clever\"",
+            "unknown variant `clever`",
+        ),
+        (
+            "name = \"x\"\nmemory = \"replay\"\ndistillation = \"structure-aware\"\nforget = \"oldest\"",
+            "unknown variant `oldest`",
+        ),
+        ("name = \"x\"\nselection = \"greedy\"", "memory = \"none\""),
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("policy.toml");
+        let text = std::fs::read_to_string(smoke_experiment()).unwrap();
+        let head = &text[..text.find("[[variant]]").unwrap()];
+        std::fs::write(&path, format!("{head}[[variant]]\n{variant}\n")).unwrap();
+        let e = ccl::experiment::config::Experiment::load(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("policy.toml") && e.contains(expected), "{e}");
+    }
     let tmp = tempfile::tempdir().unwrap();
     let base = std::fs::read_to_string(smoke_experiment()).unwrap();
     let cases = [

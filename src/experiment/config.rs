@@ -2,7 +2,7 @@
 //! variants, backbones, seeds and the training settings. A new variant is a table here, not code.
 
 use crate::error::{Error, IoContext, Result};
-use crate::learn::config::{Negatives, TrainingConfig};
+use crate::learn::config::{Forget, Negatives, Selection, TrainingConfig};
 pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
 use crate::sim::Preset;
 use serde::{Deserialize, Serialize};
@@ -36,6 +36,12 @@ pub struct Variant {
     /// Negatives per query in later steps for this variant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub continual_negatives: Option<Negatives>,
+    /// The memory's selection policy for this variant (default: `training.memory`'s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<Selection>,
+    /// The memory's forgetting policy for this variant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub forget: Option<Forget>,
     /// Learning rate and epochs of a sweep's grid point (set by [`Experiment::cell_variants`]).
     #[serde(skip)]
     pub recipe: Recipe,
@@ -128,6 +134,12 @@ impl Variant {
         if let Some(n) = self.continual_negatives {
             t.contrastive.continual_negatives = n;
         }
+        if let Some(s) = self.selection {
+            t.memory.selection = s;
+        }
+        if let Some(f) = self.forget {
+            t.memory.forget = f;
+        }
         t
     }
 
@@ -137,6 +149,8 @@ impl Variant {
             momentum: None,
             negatives: None,
             continual_negatives: None,
+            selection: None,
+            forget: None,
             recipe: Recipe::default(),
             ..self.clone()
         }
@@ -324,6 +338,14 @@ impl Experiment {
             v.strategy()
                 .validate()
                 .map_err(|m| format!("variant `{}`: {m}", v.name))?;
+            if (v.selection.is_some() || v.forget.is_some())
+                && v.memory == crate::learn::strategy::Memory::None
+            {
+                return Err(format!(
+                    "variant `{}`: `selection` and `forget` shape the memory; the variant has memory = \"none\"",
+                    v.name
+                ));
+            }
             if v.joint && self.steps.is_some() {
                 return Err(format!(
                     "variant `{}`: joint training has one step; `steps` does not apply",

@@ -9,7 +9,7 @@ use crate::data::environment::{load_all, Environment, HeldOut, LoadParts};
 use crate::data::protocol::Protocol;
 use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
-use crate::eval::learned::evaluate_held_out;
+use crate::eval::learned::{evaluate_held_out, ModelEmbedder};
 use crate::eval::metrics::JOINT;
 use crate::fsutil::write_atomic;
 use crate::learn::dataset::TrainingSet;
@@ -61,6 +61,14 @@ pub struct StepRecord {
     /// Pairs the memory bank holds per environment after this step (empty without memory).
     #[serde(default)]
     pub memory: Vec<usize>,
+    /// Seconds the memory policy took after training (the greedy ones describe clouds).
+    #[serde(default, skip_serializing_if = "is_instant")]
+    pub memory_seconds: f64,
+}
+
+/// Memory refreshes that describe nothing take well under a millisecond; not worth a field.
+fn is_instant(s: &f64) -> bool {
+    *s < 1e-3
 }
 
 /// Resolves the protocol an experiment runs on, generating a preset's benchmark when missing.
@@ -625,18 +633,36 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             learner.train_step(&set, k, c.seed, c.progress)?
         };
         let files = step_files(&c.dir, k);
-        if strategy.memory != Memory::None {
-            memory.refresh(k, &c.tuples[k], &mut stream(c.seed, &[k as u64, 5]));
-            memory.save(&files.memory)?;
-        }
         if let Some(head) = &learner.student.head {
             checkpoint::save_module(head, &files.head)?;
         }
         checkpoint::save(&learner.student.backbone, c.backbone, &files.checkpoint)?;
         // Continue from the saved checkpoint, so an interrupted and resumed run is identical.
         learner.student = load_encoder(c, k)?;
+        let model = learner.student.backbone.valid();
+        let mut memory_seconds = 0.0;
+        if strategy.memory != Memory::None {
+            let start = Instant::now();
+            let mut embedder = ModelEmbedder {
+                model: &model,
+                envs: c.envs,
+                points: entry.points,
+                batch: c.exp.eval_batch,
+                device: c.device,
+                rng: stream(c.seed, &[k as u64, 6]),
+            };
+            memory.refresh(
+                k,
+                &c.tuples[k],
+                &c.training.memory,
+                &mut embedder,
+                &mut stream(c.seed, &[k as u64, 5]),
+            );
+            memory_seconds = start.elapsed().as_secs_f64();
+            memory.save(&files.memory)?;
+        }
         let recalls = evaluate_held_out(
-            &learner.student.backbone.valid(),
+            &model,
             entry.points,
             c.envs,
             c.split,
@@ -653,6 +679,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             clouds_per_second: train_log.clouds_per_second(),
             final_loss: train_log.losses.last().copied().unwrap_or(0.0),
             memory: memory.composition(),
+            memory_seconds,
         };
         write_atomic(
             &files.row,

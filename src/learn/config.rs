@@ -143,6 +143,15 @@ pub struct MemoryConfig {
     /// (default: `pairs_per_batch`).
     #[serde(default)]
     pub pairs_per_batch: Option<usize>,
+    /// How the environment just learnt fills its share of the bank.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub selection: Selection,
+    /// How an old environment's share shrinks to make room.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub forget: Forget,
+    /// The sign of the greedy score's similarity-to-memory term.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub memory_similarity: MemorySimilarity,
 }
 
 impl Default for MemoryConfig {
@@ -150,8 +159,52 @@ impl Default for MemoryConfig {
         MemoryConfig {
             pairs: default_memory_pairs(),
             pairs_per_batch: None,
+            selection: Selection::default(),
+            forget: Forget::default(),
+            memory_similarity: MemorySimilarity::default(),
         }
     }
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
+}
+
+/// `selection`: which of a finished environment's training pairs enter the memory.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Selection {
+    /// Every environment learnt so far gets an equal share; anchors drawn at random (InCloud's
+    /// and CCL's memory, and LifelongPR's "random" selection).
+    #[default]
+    Balanced,
+    /// As a reservoir sample over every training anchor seen so far: shares in proportion to
+    /// the environments' anchors, anchors drawn at random.
+    Random,
+    /// LifelongPR's scored pick (representative, diverse, uncertain), equal shares
+    /// ([`super::greedy_memory`]).
+    Greedy,
+}
+
+/// `forget`: which pairs an old environment gives up when its share shrinks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Forget {
+    #[default]
+    Random,
+    /// LifelongPR's: re-scored with the new model, the least informative go first.
+    Greedy,
+}
+
+/// How the greedy score treats a candidate's closeness to what the memory already holds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MemorySimilarity {
+    /// Added, as in LifelongPR's release (it favours places like those already held).
+    #[default]
+    Reward,
+    /// Subtracted, as the paper's text describes (it favours places unlike them).
+    Penalise,
 }
 
 /// Where the weight λ of the distillation term comes from.

@@ -1,11 +1,18 @@
-//! The memory bank of past places (REFERENCE §4): a fixed number of (anchor, positive) pairs,
-//! balanced over the environments learnt so far, refreshed after each step from the
-//! environment just finished. When full, pairs are evicted from the most represented
-//! environment. The bank is saved beside every checkpoint, so a resumed run reviews the same
-//! places.
+//! The memory bank of past places (REFERENCE §4): a fixed number of (anchor, positive) pairs
+//! over the environments learnt so far, refreshed after each step from the environment just
+//! finished. Two policies shape it, each composable with every method (`[training.memory]`):
+//! `selection` (which of the new environment's pairs enter, and how large each environment's
+//! share is) and `forget` (which pairs an old environment gives up when its share shrinks).
+//! The default, balanced shares of random anchors with random eviction from the most
+//! represented environment, is InCloud's and CCL's memory; the greedy policies are LifelongPR's
+//! ([`super::greedy_memory`]). The bank is saved beside every checkpoint, so a resumed run
+//! reviews the same places.
 
+use super::config::{Forget, MemoryConfig, Selection};
+use super::greedy_memory::{self, Views};
 use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
+use crate::eval::knn::Descriptors;
 use crate::fsutil::write_atomic;
 use rand::seq::SliceRandom;
 use rand::Rng;
@@ -13,12 +20,15 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// One remembered pair: scan indices into the training set of environment `environment`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MemoryPair {
     /// Index of the environment in the protocol.
     pub environment: usize,
     pub anchor: usize,
     pub positive: usize,
+    /// The greedy policies' score (normalised over the environment's pairs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score: Option<f64>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -26,6 +36,31 @@ pub struct MemoryPair {
 pub struct MemoryBank {
     pub capacity: usize,
     pub pairs: Vec<MemoryPair>,
+    /// Training anchors seen per environment (kept under `selection = "random"`, whose shares
+    /// follow them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seen: Vec<usize>,
+}
+
+/// Describes training scans with the model just trained, for the greedy policies.
+pub trait Embed {
+    /// Descriptors of `scans` of environment `environment`'s training set, in that order;
+    /// with `augmented`, of augmented copies of them.
+    fn embed(&mut self, environment: usize, scans: &[usize], augmented: bool) -> Descriptors;
+    /// Positions of every training scan of the environment.
+    fn positions(&self, environment: usize) -> Vec<[f64; 2]>;
+}
+
+/// For policies that look at no descriptor.
+pub struct NoEmbedding;
+
+impl Embed for NoEmbedding {
+    fn embed(&mut self, _: usize, _: &[usize], _: bool) -> Descriptors {
+        unreachable!("only the greedy policies embed, and they are given an embedder")
+    }
+    fn positions(&self, _: usize) -> Vec<[f64; 2]> {
+        unreachable!("only the greedy policies embed, and they are given an embedder")
+    }
 }
 
 impl MemoryBank {
@@ -33,7 +68,13 @@ impl MemoryBank {
         MemoryBank {
             capacity,
             pairs: vec![],
+            seen: vec![],
         }
+    }
+
+    /// Whether the policy describes clouds (and so needs an embedder and model time).
+    pub fn embeds(policy: &MemoryConfig) -> bool {
+        policy.selection == Selection::Greedy || policy.forget == Forget::Greedy
     }
 
     pub fn len(&self) -> usize {
@@ -59,35 +100,184 @@ impl MemoryBank {
         counts
     }
 
-    /// Takes in environment `environment` (its training `tuples`): it gets an equal share of
-    /// the capacity, room being made by evicting random pairs of the most represented
-    /// environment. Anchors are distinct scans with at least one positive.
-    pub fn refresh(&mut self, environment: usize, tuples: &Tuples, rng: &mut impl Rng) {
+    /// Takes in environment `environment` (its training `tuples`) under `policy`. Anchors are
+    /// distinct scans with at least one positive.
+    pub fn refresh(
+        &mut self,
+        environment: usize,
+        tuples: &Tuples,
+        policy: &MemoryConfig,
+        embed: &mut dyn Embed,
+        rng: &mut impl Rng,
+    ) {
         self.pairs.retain(|p| p.environment != environment);
-        let environments = self.composition().iter().filter(|&&c| c > 0).count() + 1;
         let mut anchors: Vec<usize> = (0..tuples.len())
             .filter(|&i| !tuples.positives[i].is_empty())
             .collect();
-        anchors.shuffle(rng);
-        let share = (self.capacity / environments).min(anchors.len());
+        if policy.selection != Selection::Greedy {
+            anchors.shuffle(rng);
+        }
+        let targets = self.targets(environment, anchors.len(), policy.selection);
+        let share = targets[environment];
+        let mut keep = match policy.forget {
+            Forget::Random => vec![],
+            Forget::Greedy => self.rescore(embed),
+        };
         while self.pairs.len() + share > self.capacity {
             let counts = self.composition();
-            let most = (0..counts.len())
-                .max_by_key(|&e| (counts[e], std::cmp::Reverse(e)))
+            let from = (0..counts.len())
+                .max_by_key(|&e| (counts[e] as i64 - targets[e] as i64, std::cmp::Reverse(e)))
                 .expect("a full bank holds pairs");
             let held: Vec<usize> = (0..self.pairs.len())
-                .filter(|&i| self.pairs[i].environment == most)
+                .filter(|&i| self.pairs[i].environment == from)
                 .collect();
-            let evict = held[rng.gen_range(0..held.len())];
+            let evict = match policy.forget {
+                Forget::Random => held[rng.gen_range(0..held.len())],
+                Forget::Greedy => *held
+                    .iter()
+                    .min_by(|&&a, &&b| keep[a].total_cmp(&keep[b]).then(a.cmp(&b)))
+                    .expect("the environment holds pairs"),
+            };
             self.pairs.remove(evict);
+            if !keep.is_empty() {
+                keep.remove(evict);
+            }
         }
-        for &a in &anchors[..share] {
-            let positives = &tuples.positives[a];
-            self.pairs.push(MemoryPair {
-                environment,
-                anchor: a,
-                positive: positives[rng.gen_range(0..positives.len())] as usize,
-            });
+        if policy.forget == Forget::Random {
+            keep = self.pairs.iter().map(|p| p.score.unwrap_or(0.0)).collect();
+        }
+        self.renormalise(&keep);
+        match policy.selection {
+            Selection::Balanced | Selection::Random => {
+                for &a in &anchors[..share] {
+                    let positives = &tuples.positives[a];
+                    self.pairs.push(MemoryPair {
+                        environment,
+                        anchor: a,
+                        positive: positives[rng.gen_range(0..positives.len())] as usize,
+                        score: None,
+                    });
+                }
+            }
+            Selection::Greedy => {
+                let all: Vec<usize> = (0..tuples.len()).collect();
+                let plain = embed.embed(environment, &all, false);
+                let augmented = embed.embed(environment, &all, true);
+                let positions = embed.positions(environment);
+                let memory = self.anchor_descriptors(embed, false);
+                let views = Views {
+                    plain: &plain,
+                    augmented: &augmented,
+                    positions: &positions,
+                };
+                let chosen = greedy_memory::select(
+                    &views,
+                    tuples,
+                    &anchors,
+                    share,
+                    &memory,
+                    policy.memory_similarity,
+                    rng,
+                );
+                self.pairs.extend(chosen.into_iter().map(|c| MemoryPair {
+                    environment,
+                    anchor: c.anchor,
+                    positive: c.positive,
+                    score: Some(c.score),
+                }));
+            }
+        }
+    }
+
+    /// Each environment's share after `environment` (with `anchors` usable anchors) joins:
+    /// equal shares, or shares in proportion to the anchors seen (largest remainder).
+    fn targets(&mut self, environment: usize, anchors: usize, selection: Selection) -> Vec<usize> {
+        let counts = self.composition();
+        let n = counts.len().max(environment + 1);
+        if selection != Selection::Random {
+            let environments = counts.iter().filter(|&&c| c > 0).count() + 1;
+            let share = (self.capacity / environments).min(anchors);
+            // Old environments give way from the most represented; only the new share is fixed.
+            let mut t = vec![0; n];
+            t[environment] = share;
+            return t;
+        }
+        self.seen.resize(n, 0);
+        self.seen[environment] = anchors;
+        let total: usize = self.seen.iter().sum();
+        let exact: Vec<f64> = self
+            .seen
+            .iter()
+            .map(|&s| self.capacity as f64 * s as f64 / total.max(1) as f64)
+            .collect();
+        let mut t: Vec<usize> = exact.iter().map(|v| v.floor() as usize).collect();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| {
+            (exact[b] - exact[b].floor())
+                .total_cmp(&(exact[a] - exact[a].floor()))
+                .then(a.cmp(&b))
+        });
+        let left = self.capacity.min(total) - t.iter().sum::<usize>();
+        for &e in order.iter().take(left) {
+            t[e] += 1;
+        }
+        t.iter().zip(&self.seen).map(|(&t, &s)| t.min(s)).collect()
+    }
+
+    /// Descriptors of every held pair's anchor (plain or augmented), in bank order.
+    fn anchor_descriptors(&self, embed: &mut dyn Embed, augmented: bool) -> Vec<Vec<f32>> {
+        let mut out = vec![vec![]; self.pairs.len()];
+        for e in 0..self.composition().len() {
+            let idx: Vec<usize> = (0..self.pairs.len())
+                .filter(|&i| self.pairs[i].environment == e)
+                .collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let scans: Vec<usize> = idx.iter().map(|&i| self.pairs[i].anchor).collect();
+            let d = embed.embed(e, &scans, augmented);
+            for (r, &i) in idx.iter().enumerate() {
+                out[i] = d.row(r).to_vec();
+            }
+        }
+        out
+    }
+
+    /// Keep scores of every held pair under the new model (greedy forgetting), per environment.
+    fn rescore(&self, embed: &mut dyn Embed) -> Vec<f64> {
+        let plain = self.anchor_descriptors(embed, false);
+        let augmented = self.anchor_descriptors(embed, true);
+        let mut keep = vec![0.0; self.pairs.len()];
+        for e in 0..self.composition().len() {
+            let idx: Vec<usize> = (0..self.pairs.len())
+                .filter(|&i| self.pairs[i].environment == e)
+                .collect();
+            let stored: Vec<f64> = idx
+                .iter()
+                .map(|&i| self.pairs[i].score.unwrap_or(1.0 / idx.len() as f64))
+                .collect();
+            let pick = |d: &[Vec<f32>]| idx.iter().map(|&i| d[i].clone()).collect::<Vec<_>>();
+            let scores = greedy_memory::keep_scores(&pick(&plain), &pick(&augmented), &stored);
+            for (&i, s) in idx.iter().zip(scores) {
+                keep[i] = s;
+            }
+        }
+        keep
+    }
+
+    /// Stores the kept pairs' scores, normalised to sum 1 within each environment (pairs of an
+    /// environment without scores stay without).
+    fn renormalise(&mut self, keep: &[f64]) {
+        for e in 0..self.composition().len() {
+            let total: f64 = (0..self.pairs.len())
+                .filter(|&i| self.pairs[i].environment == e)
+                .map(|i| keep[i])
+                .sum();
+            for (p, &k) in self.pairs.iter_mut().zip(keep) {
+                if p.environment == e && total > 0.0 {
+                    p.score = Some(k / total);
+                }
+            }
         }
     }
 
@@ -104,7 +294,12 @@ impl MemoryBank {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learn::config::MemoryConfig;
     use rand::SeedableRng;
+
+    fn balanced() -> MemoryConfig {
+        MemoryConfig::default()
+    }
 
     fn line(n: usize) -> Tuples {
         let positions: Vec<[f64; 2]> = (0..n).map(|i| [i as f64 * 4.0, 0.0]).collect();
@@ -116,7 +311,7 @@ mod tests {
         let mut bank = MemoryBank::new(256);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         for env in 0..4 {
-            bank.refresh(env, &line(400), &mut rng);
+            bank.refresh(env, &line(400), &balanced(), &mut NoEmbedding, &mut rng);
             let counts = bank.composition();
             assert_eq!(bank.len(), 256, "after {} environments", env + 1);
             assert_eq!(counts.len(), env + 1);
@@ -132,8 +327,167 @@ mod tests {
     fn a_small_environment_gives_what_it_has() {
         let mut bank = MemoryBank::new(256);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        bank.refresh(0, &line(400), &mut rng);
-        bank.refresh(1, &line(40), &mut rng);
+        bank.refresh(0, &line(400), &balanced(), &mut NoEmbedding, &mut rng);
+        bank.refresh(1, &line(40), &balanced(), &mut NoEmbedding, &mut rng);
         assert_eq!(bank.composition(), vec![216, 40]);
+    }
+
+    /// Toy descriptors: scan i of a line sits at place i / 4 (four look-alike scans per place)
+    /// on a circle, so neighbours are similar and the same place is near-identical; augmented
+    /// copies are rotated by a scan-dependent angle (odd scans are "uncertain").
+    struct Toy;
+
+    impl Embed for Toy {
+        fn embed(&mut self, environment: usize, scans: &[usize], augmented: bool) -> Descriptors {
+            let mut data = vec![];
+            for &s in scans {
+                let mut a = (s / 4) as f32 * 0.05 + environment as f32;
+                if augmented {
+                    a += if s % 2 == 1 { 0.5 } else { 0.01 };
+                }
+                data.extend([a.cos(), a.sin(), 0.1 * (s % 4) as f32]);
+            }
+            Descriptors::new(3, data)
+        }
+        fn positions(&self, _: usize) -> Vec<[f64; 2]> {
+            (0..400).map(|i| [i as f64 * 4.0, 0.0]).collect()
+        }
+    }
+
+    fn policy(selection: Selection, forget: Forget) -> MemoryConfig {
+        MemoryConfig {
+            selection,
+            forget,
+            ..MemoryConfig::default()
+        }
+    }
+
+    #[test]
+    fn random_selection_shares_follow_the_anchors_seen() {
+        let mut bank = MemoryBank::new(256);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let p = policy(Selection::Random, Forget::Random);
+        bank.refresh(0, &line(400), &p, &mut NoEmbedding, &mut rng);
+        assert_eq!(bank.composition(), vec![256]);
+        bank.refresh(1, &line(40), &p, &mut NoEmbedding, &mut rng);
+        // 400 : 40 anchors of 440 → 232.7 : 23.3 pairs.
+        assert_eq!(bank.composition(), vec![233, 23]);
+        bank.refresh(2, &line(400), &p, &mut NoEmbedding, &mut rng);
+        assert_eq!(bank.composition(), vec![122, 12, 122]);
+        let saved: MemoryBank =
+            serde_json::from_str(&serde_json::to_string(&bank).unwrap()).unwrap();
+        assert_eq!(saved, bank);
+    }
+
+    #[test]
+    fn every_policy_pair_fills_the_bank_with_valid_pairs_deterministically() {
+        for selection in [Selection::Balanced, Selection::Random, Selection::Greedy] {
+            for forget in [Forget::Random, Forget::Greedy] {
+                let p = policy(selection, forget);
+                let run = || {
+                    let mut bank = MemoryBank::new(64);
+                    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+                    for env in 0..3 {
+                        bank.refresh(env, &line(400), &p, &mut Toy, &mut rng);
+                        assert_eq!(bank.len(), 64, "{p:?}, after {env}");
+                    }
+                    bank
+                };
+                let bank = run();
+                assert_eq!(bank, run(), "{p:?} is not deterministic");
+                let tuples = line(400);
+                for pair in &bank.pairs {
+                    assert!(tuples.positives[pair.anchor].contains(&(pair.positive as u32)));
+                }
+                let counts = bank.composition();
+                assert!(counts.iter().max().unwrap() - counts.iter().min().unwrap() <= 1);
+                let anchors: std::collections::HashSet<_> = bank
+                    .pairs
+                    .iter()
+                    .map(|p| (p.environment, p.anchor))
+                    .collect();
+                assert_eq!(anchors.len(), bank.len(), "{p:?}: an anchor twice");
+                if MemoryBank::embeds(&p) {
+                    for env in 0..3 {
+                        let scores: Vec<f64> = bank
+                            .pairs
+                            .iter()
+                            .filter(|q| q.environment == env)
+                            .filter_map(|q| q.score)
+                            .collect();
+                        if !scores.is_empty() {
+                            assert!((scores.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{p:?}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn greedy_selection_spreads_over_the_clusters_and_prefers_uncertain_scans() {
+        let mut bank = MemoryBank::new(40);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let p = policy(Selection::Greedy, Forget::Random);
+        bank.refresh(0, &line(400), &p, &mut Toy, &mut rng);
+        // 8 clusters along a 1.6 km line: the pick covers the whole line, not one stretch.
+        let mut xs: Vec<usize> = bank.pairs.iter().map(|p| p.anchor).collect();
+        xs.sort();
+        assert!(xs[0] < 60 && xs[xs.len() - 1] > 340, "{xs:?}");
+        // Their augmented copies differ more: odd scans are the more uncertain.
+        let odd = bank.pairs.iter().filter(|p| p.anchor % 2 == 1).count();
+        assert!(odd * 4 > bank.len() * 3, "{odd} of {}", bank.len());
+    }
+
+    #[test]
+    fn greedy_forgetting_gives_up_look_alikes_first() {
+        // Scans 0–31 are 32 distinct places; scans 32–63 are 8 more places seen 4 times each.
+        // Shrinking environment 0 to half keeps the distinct ones.
+        fn place(s: usize) -> usize {
+            if s < 32 {
+                s
+            } else {
+                32 + (s - 32) / 4
+            }
+        }
+        struct Places;
+        impl Embed for Places {
+            fn embed(&mut self, _: usize, scans: &[usize], _: bool) -> Descriptors {
+                let mut data = vec![];
+                for &s in scans {
+                    let mut d = [0.0f32; 40];
+                    d[place(s)] = 1.0;
+                    d[(place(s) + 1) % 40] = 1e-3 * (s % 4) as f32;
+                    data.extend(d);
+                }
+                Descriptors::new(40, data)
+            }
+            fn positions(&self, _: usize) -> Vec<[f64; 2]> {
+                vec![[0.0, 0.0]; 400]
+            }
+        }
+        let mut bank = MemoryBank::new(64);
+        bank.pairs = (0..64)
+            .map(|a| MemoryPair {
+                environment: 0,
+                anchor: a,
+                positive: 0,
+                score: None,
+            })
+            .collect();
+        let keep = bank.rescore(&mut Places);
+        assert!((keep.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let p = policy(Selection::Balanced, Forget::Greedy);
+        bank.refresh(1, &line(400), &p, &mut Places, &mut rng);
+        assert_eq!(bank.composition(), vec![32, 32]);
+        let mut kept: Vec<usize> = bank
+            .pairs
+            .iter()
+            .filter(|p| p.environment == 0)
+            .map(|p| p.anchor)
+            .collect();
+        kept.sort();
+        assert_eq!(kept, (0..32).collect::<Vec<_>>());
     }
 }

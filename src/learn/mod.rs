@@ -7,6 +7,7 @@ pub mod config;
 pub mod contrastive;
 pub mod dataset;
 pub mod distill;
+pub mod greedy_memory;
 pub mod input;
 pub mod learner;
 pub mod memory;
