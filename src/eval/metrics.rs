@@ -17,17 +17,21 @@ pub fn mean_recall(r: &[Vec<f64>]) -> f64 {
 /// authors' tracker skips one step in the max; we take the maximum over every step from the one
 /// that learnt environment j up to the step before the last. 0 for a single step.
 pub fn forgetting(r: &[Vec<f64>]) -> f64 {
+    mean_drop(r, |j, t| j..t - 1)
+}
+
+/// 1/(T−1) Σ_{j<T} (max_{l ∈ steps(j, T)} R[l][j] − R[T][j]); 0 for a single step.
+fn mean_drop<I: Iterator<Item = usize>>(r: &[Vec<f64>], steps: impl Fn(usize, usize) -> I) -> f64 {
     let t = r.len();
     if t < 2 {
         return 0.0;
     }
-    let last = &r[t - 1];
     let total: f64 = (0..t - 1)
         .map(|j| {
-            let best = (j..t - 1)
+            let best = steps(j, t)
                 .map(|l| r[l][j])
                 .fold(f64::NEG_INFINITY, f64::max);
-            best - last[j]
+            best - r[t - 1][j]
         })
         .sum();
     total / (t - 1) as f64
@@ -51,21 +55,7 @@ pub fn mean_incremental_recall(r: &[Vec<f64>]) -> f64 {
 /// over every environment but the last. 0 for a single step. Only the environment learnt
 /// just before the last step can count negative forgetting (its maximum is R[j][j] alone).
 pub fn forgetting_tracker(r: &[Vec<f64>]) -> f64 {
-    let t = r.len();
-    if t < 2 {
-        return 0.0;
-    }
-    let last = &r[t - 1];
-    let total: f64 = (0..t - 1)
-        .map(|j| {
-            let best = std::iter::once(j)
-                .chain(j + 2..t)
-                .map(|l| r[l][j])
-                .fold(f64::NEG_INFINITY, f64::max);
-            best - last[j]
-        })
-        .sum();
-    total / (t - 1) as f64
+    mean_drop(r, |j, t| std::iter::once(j).chain(j + 2..t))
 }
 
 /// The four figures of a recall matrix, under the names `results.json` and `ccl metrics`
