@@ -8,7 +8,9 @@
 //! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
 
 use super::sparse::block::{norm, ResidualBlock};
-use super::sparse::{max_per_cloud, voxelize, SparseConv3d, SparseConvTranspose3d, SparseTensor};
+use super::sparse::{
+    max_per_cloud, voxelize_prompted, SparseConv3d, SparseConvTranspose3d, SparseTensor,
+};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
@@ -139,7 +141,12 @@ impl LoGG3dConfig {
 impl LoGG3d {
     /// Clouds [B, N, 3] (normalised) → descriptors [B, 256].
     pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
-        let x = voxelize(clouds, self.voxel);
+        self.forward_with_prompt(clouds, None)
+    }
+
+    /// The input seam: as MinkLoc3D's, a prompt [B, N, 1] enters each voxel's feature.
+    pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
+        let x = voxelize_prompted(clouds, self.voxel, prompt);
         let x = self.stem.iter().fold(x, |x, b| b.forward(&x)); // stride 1, 20
         let mut skips = vec![x.clone()];
         let mut x = x;

@@ -6,7 +6,7 @@
 //! 2³ transposed conv to stride 4 + 1×1 conv of the stride-4 features → GeM → 256-d.
 
 use super::sparse::block::{norm, ResidualBlock};
-use super::sparse::{voxelize, Gem, SparseConv3d, SparseConvTranspose3d};
+use super::sparse::{voxelize_prompted, Gem, SparseConv3d, SparseConvTranspose3d};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};
@@ -85,7 +85,13 @@ impl MinkLoc3dConfig {
 impl MinkLoc3d {
     /// Clouds [B, N, 3] (normalised) → descriptors [B, 256].
     pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
-        let x = voxelize(clouds, self.voxel);
+        self.forward_with_prompt(clouds, None)
+    }
+
+    /// The input seam: a prompt [B, N, 1] enters each voxel's feature (1 + the prompt of its
+    /// first point).
+    pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
+        let x = voxelize_prompted(clouds, self.voxel, prompt);
         let mut x = norm(&self.bn0, self.conv0.forward(&x), true); // stride 1, 32
         let mut pyramid = vec![];
         for ((conv, bn), block) in self.down.iter().zip(&self.down_bn).zip(&self.blocks) {

@@ -14,6 +14,7 @@ pub mod netvlad;
 pub mod norm;
 pub mod pointnet;
 pub mod pointnetvlad;
+pub mod prompt;
 pub mod sparse;
 pub mod summary;
 
@@ -39,6 +40,14 @@ macro_rules! backbones {
                     $(Backbone::$variant(m) => m.forward(clouds)),*
                 }
             }
+
+            /// [`Backbone::forward`] with a prompt [B, N, `prompt_width`] added at the
+            /// backbone's input seam.
+            pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
+                match self {
+                    $(Backbone::$variant(m) => m.forward_with_prompt(clouds, prompt)),*
+                }
+            }
         }
     };
 }
@@ -50,6 +59,16 @@ backbones! {
 }
 
 impl Backbone {
+    /// The values per point a prompt adds at the backbone's input seam; None for a backbone
+    /// that has registered no seam (a prompt on it is refused). A new backbone with a seam
+    /// implements `forward_with_prompt` and says its width here.
+    pub fn prompt_width(&self) -> Option<usize> {
+        match self {
+            Backbone::PointNetVlad(_) => Some(3),
+            Backbone::MinkLoc3d(_) | Backbone::LoGG3d(_) => Some(1),
+        }
+    }
+
     /// The voxel size of a sparse-convolution backbone (normalised units), None for point
     /// backbones.
     pub fn voxel(&self) -> Option<f32> {

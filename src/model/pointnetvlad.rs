@@ -77,9 +77,18 @@ pub struct PointNetVlad {
 impl PointNetVlad {
     /// Clouds [B, N, 3] → descriptors [B, 256].
     pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
+        self.forward_with_prompt(clouds, None)
+    }
+
+    /// The input seam: a prompt [B, N, 3] is added to the transformed points before the first
+    /// point convolution.
+    pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
         let x = clouds.swap_dims(1, 2); // [B, 3, N]
         let t = self.input_transform.forward(x.clone()); // [B, 3, 3]
-        let x = t.swap_dims(1, 2).matmul(x); // [B, 3, N]
+        let mut x = t.swap_dims(1, 2).matmul(x); // [B, 3, N]
+        if let Some(p) = prompt {
+            x = x + p.swap_dims(1, 2);
+        }
         let x = self.mlp1.forward(x); // [B, 64, N]
         let t = self.feature_transform.forward(x.clone()); // [B, 64, 64]
         let x = t.swap_dims(1, 2).matmul(x); // [B, 64, N]

@@ -9,4 +9,4 @@ pub mod tensor;
 
 pub use conv::{sparse_conv, sparse_conv_transpose, SparseConv3d, SparseConvTranspose3d};
 pub use pool::{max_per_cloud, mean_per_cloud, Gem};
-pub use tensor::{from_coords, quantize, voxelize, Coord, SparseTensor};
+pub use tensor::{from_coords, quantize, voxelize, voxelize_prompted, Coord, SparseTensor};

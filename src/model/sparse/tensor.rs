@@ -6,7 +6,7 @@
 
 use super::kernel_map::{KernelMap, MapKind};
 use crate::error::{Error, Result};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::{Arc, Mutex};
@@ -184,18 +184,29 @@ impl SparseTensor {
 /// (first occurrence order, clouds in batch order), feature 1. Clouds may hold different
 /// numbers of points; an empty cloud, or a point beyond ±`MAX_VOXEL`·`voxel`, is an error.
 pub fn quantize(clouds: &[&[[f32; 3]]], voxel: f32, device: &Device) -> Result<SparseTensor> {
+    let (coords, _) = voxel_coords(clouds, voxel)?;
+    let m = coords.len();
+    let features = Tensor::from_data(TensorData::new(vec![1.0f32; m], [m, 1]), device);
+    Ok(from_coords(coords, clouds.len(), features))
+}
+
+/// The occupied voxels' coordinates and, for each, the index of its first point in the batch
+/// (clouds concatenated).
+fn voxel_coords(clouds: &[&[[f32; 3]]], voxel: f32) -> Result<(Vec<Coord>, Vec<usize>)> {
     if voxel.is_nan() || voxel <= 0.0 || voxel.is_infinite() {
         return Err(Error::Invalid(format!(
             "voxel size {voxel} must be positive"
         )));
     }
     let mut coords = vec![];
+    let mut first = vec![];
+    let mut offset = 0;
     for (b, cloud) in clouds.iter().enumerate() {
         if cloud.is_empty() {
             return Err(Error::Invalid(format!("cloud {b} of the batch is empty")));
         }
         let mut seen = FxHashMap::default();
-        for p in cloud.iter() {
+        for (i, p) in cloud.iter().enumerate() {
             let mut c = [b as i32, 0, 0, 0];
             for a in 0..3 {
                 let q = (p[a] / voxel).floor();
@@ -208,12 +219,14 @@ pub fn quantize(clouds: &[&[[f32; 3]]], voxel: f32, device: &Device) -> Result<S
                 }
                 c[a + 1] = q as i32;
             }
-            seen.entry(key(c)).or_insert_with(|| coords.push(c));
+            seen.entry(key(c)).or_insert_with(|| {
+                coords.push(c);
+                first.push(offset + i);
+            });
         }
+        offset += cloud.len();
     }
-    let m = coords.len();
-    let features = Tensor::from_data(TensorData::new(vec![1.0f32; m], [m, 1]), device);
-    Ok(from_coords(coords, clouds.len(), features))
+    Ok((coords, first))
 }
 
 /// A sparse tensor at stride 1 from explicit coordinates and features [M, C].
@@ -238,6 +251,13 @@ pub fn from_coords(coords: Vec<Coord>, batch: usize, features: Tensor<2>) -> Spa
 /// is not (a non-finite or far-away coordinate) is clamped onto the range's boundary (NaN onto
 /// 0) rather than failing a forward pass. Use [`quantize`] directly for checked input.
 pub fn voxelize(clouds: Tensor<3>, voxel: f32) -> SparseTensor {
+    voxelize_prompted(clouds, voxel, None)
+}
+
+/// [`voxelize`] with a backbone's input seam: each voxel's feature is 1 + the prompt [B, N, 1]
+/// of its first point (LifelongPR quantises the prompt with the points), so the prompt's
+/// gradient reaches it through the features.
+pub fn voxelize_prompted(clouds: Tensor<3>, voxel: f32, prompt: Option<Tensor<3>>) -> SparseTensor {
     let [b, n, _] = clouds.dims();
     assert!(n > 0, "a batch of clouds with no points");
     let device = clouds.device();
@@ -259,5 +279,42 @@ pub fn voxelize(clouds: Tensor<3>, voxel: f32) -> SparseTensor {
         .map(|p| [fix(p[0]), fix(p[1]), fix(p[2])])
         .collect();
     let per_cloud: Vec<&[[f32; 3]]> = (0..b).map(|i| &points[i * n..(i + 1) * n]).collect();
-    quantize(&per_cloud, voxel, &device).expect("clamped, non-empty clouds quantise")
+    let (coords, first) =
+        voxel_coords(&per_cloud, voxel).expect("clamped, non-empty clouds quantise");
+    let m = coords.len();
+    let ones = Tensor::from_data(TensorData::new(vec![1.0f32; m], [m, 1]), &device);
+    let features = match prompt {
+        None => ones,
+        Some(p) => {
+            let first: Vec<i64> = first.into_iter().map(|i| i as i64).collect();
+            let index = Tensor::<1, Int>::from_data(TensorData::new(first, [m]), &device);
+            ones + p.reshape([b * n, 1]).select(0, index)
+        }
+    };
+    from_coords(coords, b, features)
+}
+
+#[cfg(test)]
+mod prompt_seam_tests {
+    use super::*;
+
+    #[test]
+    fn a_voxel_takes_one_plus_the_prompt_of_its_first_point() {
+        let device = Device::flex();
+        // Two points share the first voxel, the third has its own.
+        let clouds = Tensor::<3>::from_data(
+            TensorData::new(
+                vec![0.01f32, 0.01, 0.01, 0.015, 0.01, 0.01, 0.5, 0.5, 0.5],
+                [1, 3, 3],
+            ),
+            &device,
+        );
+        let prompt = Tensor::<3>::from_data(
+            TensorData::new(vec![0.25f32, 9.0, -0.5], [1, 3, 1]),
+            &device,
+        );
+        let x = voxelize_prompted(clouds, 0.1, Some(prompt));
+        let f: Vec<f32> = x.features.into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(f, vec![1.25, 0.5]);
+    }
 }
