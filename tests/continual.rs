@@ -337,6 +337,68 @@ fn every_method_trains_a_continual_step() {
     }
 }
 
+/// LifelongPR's prompt: absent in the first step; from the second on, the prompt-only stage
+/// leaves the backbone as it was, the two-stage schedule trains both (the prompt only in its
+/// own stage), one stage trains both together.
+#[test]
+fn prompt_stages_train_only_what_they_name() {
+    use ccl::learn::strategy::Prompting;
+    let set = toy_set(12);
+    let run = |prompting: Prompting, extra: &str| {
+        let train = flex().autodiff();
+        let mut strategy = method("incloud").unwrap();
+        strategy.prompt = prompting;
+        let mut learner = ContinualLearner::new(
+            encoder_without_head(&train, 6),
+            strategy,
+            config(extra),
+            256,
+            &train,
+        );
+        learner.train_step(&set, 0, 5, false).unwrap();
+        assert!(
+            learner.student.prompt.is_none(),
+            "a prompt in the first step"
+        );
+        let backbone_before = values(&learner.student.backbone.valid());
+        let log = learner.train_step(&set, 1, 5, false).unwrap();
+        let prompt = learner
+            .student
+            .prompt
+            .as_ref()
+            .expect("a prompt from step 2");
+        (
+            values(&learner.student.backbone.valid()) != backbone_before,
+            values(&prompt.valid()),
+            log,
+        )
+    };
+    let (backbone_moved, _, only) = run(Prompting::PromptOnly, "");
+    assert!(!backbone_moved, "the prompt-only stage moved the backbone");
+    let (backbone_moved, _, two) = run(
+        Prompting::TwoStage,
+        "[prompt]\nepochs = 2\nlearning_rate = 0.001",
+    );
+    assert!(backbone_moved);
+    // Two stages: the prompt's two epochs, then the backbone's one.
+    assert_eq!(two.losses.len(), 3 * only.losses.len());
+    let (backbone_moved, _, one) = run(Prompting::OneStage, "");
+    assert!(backbone_moved);
+    assert_eq!(one.losses.len(), only.losses.len());
+    // A fresh prompt trained by its stage differs from the same prompt untrained.
+    let (_, trained, _) = run(Prompting::PromptOnly, "");
+    let (_, untrained, _) = run(Prompting::PromptOnly, "[prompt]\nlearning_rate = 1e-30");
+    assert_ne!(
+        trained, untrained,
+        "the prompt stage did not train the prompt"
+    );
+}
+
+fn encoder_without_head(device: &Device, seed: u64) -> Encoder {
+    let b = init_backbone(backbone("pointnetvlad-small").unwrap(), device, seed);
+    Encoder::new(b, false, device)
+}
+
 fn random_tuples(positions: &[[f64; 2]]) -> Tuples {
     Tuples::build(positions, 10.0, 50.0)
 }
@@ -395,6 +457,7 @@ fn backends_agree_on_a_ccl_step() {
             Encoder {
                 backbone,
                 head: Some(head),
+                prompt: None,
             },
             method("ccl").unwrap(),
             config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),

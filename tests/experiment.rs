@@ -30,7 +30,7 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     let opts = options(tmp.path(), "out");
     let (out, cells) = run(&smoke_experiment(), &opts).unwrap();
     let names: Vec<&str> = cells.iter().map(|c| c.variant.as_str()).collect();
-    assert_eq!(names, ["a", "incloud", "e", "joint"]);
+    assert_eq!(names, ["a", "lifelongpr", "e", "joint"]);
     for c in &cells {
         assert_eq!(c.environments, ["oxford", "dcc", "riverside", "inhouse"]);
         assert_eq!(
@@ -50,8 +50,11 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         vec![vec![16], vec![8, 8], vec![5, 6, 5], vec![4, 4, 4, 4]]
     );
     assert_eq!(cells[3].steps, ["joint"]);
-    // InCloud here runs LifelongPR's greedy memory: scored pairs, timed on every step.
-    let incloud = out.join("cells/incloud__pointnetvlad-small__s1");
+    // LifelongPR's greedy memory (scored pairs, timed on every step) and its prompt, saved
+    // from the second step on.
+    let incloud = out.join("cells/lifelongpr__pointnetvlad-small__s1");
+    assert!(!incloud.join("step0.prompt.bpk").exists());
+    assert!((1..4).all(|k| incloud.join(format!("step{k}.prompt.bpk")).is_file()));
     let bank = ccl::learn::memory::MemoryBank::load(&incloud.join("step3.memory.json")).unwrap();
     assert_eq!(bank.composition(), cells[1].memory[3]);
     assert!(bank.pairs.iter().all(|p| p.score.is_some()));
@@ -178,13 +181,16 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         cell_metrics["forgetting_tracker"],
         full["cells"][1]["forgetting_tracker"]
     );
-    assert_eq!(r.missing_cells, ["incloud / pointnetvlad-small / seed 1"]);
+    assert_eq!(
+        r.missing_cells,
+        ["lifelongpr / pointnetvlad-small / seed 1"]
+    );
     assert!(
         r.skipped.iter().any(|s| s.contains("no checkpoint")),
         "{r:?}"
     );
     let md = std::fs::read_to_string(partial.join("report.md")).unwrap();
-    assert!(md.contains("## Missing") && md.contains("incloud / pointnetvlad-small / seed 1"));
+    assert!(md.contains("## Missing") && md.contains("lifelongpr / pointnetvlad-small / seed 1"));
     assert!(partial
         .join("figures/heatmap-pointnetvlad-small.png")
         .is_file());
@@ -210,6 +216,21 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
     assert_eq!(resumed[2].recall_matrix, ccl.recall_matrix);
     assert_eq!(resumed[2].memory, ccl.memory);
+    // The same for LifelongPR, whose prompt and scored memory are reloaded too.
+    let lifelongpr_dir = out.join("cells/lifelongpr__pointnetvlad-small__s1");
+    for k in 2..4 {
+        for f in [
+            format!("row{k}.json"),
+            format!("step{k}.bpk"),
+            format!("step{k}.prompt.bpk"),
+            format!("step{k}.memory.json"),
+        ] {
+            std::fs::remove_file(lifelongpr_dir.join(f)).unwrap();
+        }
+    }
+    let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
+    assert_eq!(resumed[1].recall_matrix, cells[1].recall_matrix);
+    assert_eq!(resumed[1].memory, cells[1].memory);
 
     // Killed during the last step: its checkpoint and row are missing. Resuming recomputes it
     // from the previous checkpoint and gives the same results.

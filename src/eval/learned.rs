@@ -6,13 +6,13 @@ use super::recall::evaluate;
 use crate::data::environment::{Environment, HeldOut};
 use crate::data::preprocess::Cloud;
 use crate::learn::input::{eval_subsample, to_tensor};
-use crate::model::{Backbone, DESCRIPTOR_DIM};
+use crate::model::{Descriptor, DESCRIPTOR_DIM};
 use burn::tensor::Device;
 
 /// Runs `model` (in evaluation mode, on a plain device) over `clouds` in batches, each cloud
 /// reduced to `points` by its fixed evaluation subsample.
 pub fn describe(
-    model: &Backbone,
+    model: &dyn Descriptor,
     clouds: &[Cloud],
     points: usize,
     batch: usize,
@@ -28,7 +28,7 @@ pub fn describe(
             .enumerate()
             .map(|(k, c)| eval_subsample(c, points, start + k))
             .collect();
-        let out = model.forward(to_tensor(&prepared, points, device)); // [b, 256]
+        let out = model.describe(to_tensor(&prepared, points, device)); // [b, 256]
         data.extend(
             out.into_data()
                 .convert::<f32>()
@@ -41,7 +41,7 @@ pub fn describe(
 
 /// Recall of `model` on every environment's test set, with the descriptors behind it.
 pub fn evaluate_backbone(
-    model: &Backbone,
+    model: &dyn Descriptor,
     points: usize,
     envs: &[Environment],
     batch: usize,
@@ -52,7 +52,7 @@ pub fn evaluate_backbone(
 
 /// Recall of `model` on every environment's test or validation set.
 pub fn evaluate_held_out(
-    model: &Backbone,
+    model: &dyn Descriptor,
     points: usize,
     envs: &[Environment],
     split: HeldOut,
@@ -83,7 +83,7 @@ pub fn evaluate_held_out(
 /// The memory policies' view of training clouds: a trained backbone in evaluation mode, with
 /// LifelongPR's augmentation (the training one) for the augmented copies, seeded.
 pub struct ModelEmbedder<'a> {
-    pub model: &'a Backbone,
+    pub model: &'a dyn Descriptor,
     pub envs: &'a [Environment],
     pub points: usize,
     pub batch: usize,

@@ -3,6 +3,7 @@
 
 use crate::error::{Error, IoContext, Result};
 use crate::learn::config::{Forget, Negatives, Selection, TrainingConfig};
+use crate::learn::strategy::Prompting;
 pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
 use crate::sim::Preset;
 use serde::{Deserialize, Serialize};
@@ -27,6 +28,9 @@ pub struct Variant {
     /// Train once on every environment's data together (the upper bound of the methods table).
     #[serde(default)]
     pub joint: bool,
+    /// LifelongPR's prompt and how it trains: none, one-stage, two-stage, prompt-only.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub prompt: Prompting,
     /// The key encoder's momentum for this variant (default: `training.contrastive`'s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub momentum: Option<f64>,
@@ -164,6 +168,7 @@ impl Variant {
             memory: self.memory,
             distillation: self.distillation,
             joint: self.joint,
+            prompt: self.prompt,
         }
     }
 }
@@ -338,6 +343,20 @@ impl Experiment {
             v.strategy()
                 .validate()
                 .map_err(|m| format!("variant `{}`: {m}", v.name))?;
+            if v.prompt != Prompting::None {
+                for b in self.all_backbones() {
+                    let entry = crate::model::backbone(&b).map_err(|e| e.to_string())?;
+                    if (entry.build)(&burn::tensor::Device::flex())
+                        .prompt_width()
+                        .is_none()
+                    {
+                        return Err(format!(
+                            "variant `{}`: prompt = {:?} needs the backbone's input seam, and `{b}` registers none",
+                            v.name, v.prompt
+                        ));
+                    }
+                }
+            }
             if (v.selection.is_some() || v.forget.is_some())
                 && v.memory == crate::learn::strategy::Memory::None
             {
@@ -374,6 +393,11 @@ impl Experiment {
         }
         self.training.validate()
     }
+}
+
+/// For keys whose default is left out of the resolved configuration (and so of fingerprints).
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 #[cfg(test)]

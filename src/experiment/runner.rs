@@ -19,6 +19,7 @@ use crate::learn::strategy::Memory;
 use crate::model::encoder::Encoder;
 use crate::model::encoder::PROJECTION_DIM;
 use crate::model::head::ProjectionHead;
+use crate::model::prompt::Prompt;
 use crate::model::{backbone, checkpoint, DESCRIPTOR_DIM};
 use crate::sim::rng::stream;
 use crate::sim::{generate, GenerateOptions, Preset};
@@ -491,10 +492,11 @@ fn copy_cell(from: &Path, to: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The files of a cell's step `k`: checkpoint, projection head, memory bank, recall row.
+/// The files of a cell's step `k`: checkpoint, projection head, prompt, memory bank, recall row.
 struct StepFiles {
     checkpoint: PathBuf,
     head: PathBuf,
+    prompt: PathBuf,
     memory: PathBuf,
     row: PathBuf,
 }
@@ -503,6 +505,7 @@ fn step_files(dir: &Path, k: usize) -> StepFiles {
     StepFiles {
         checkpoint: dir.join(format!("step{k}.bpk")),
         head: dir.join(format!("step{k}.head.bpk")),
+        prompt: dir.join(format!("step{k}.prompt.bpk")),
         memory: dir.join(format!("step{k}.memory.json")),
         row: dir.join(format!("row{k}.json")),
     }
@@ -513,7 +516,7 @@ fn read_record(path: &Path) -> Result<StepRecord> {
     serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))
 }
 
-/// The encoder as saved after step `k` (backbone, and head when the variant has one).
+/// The encoder as saved after step `k` (backbone, and head and prompt when it has them).
 fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
     let files = step_files(&c.dir, k);
     let backbone = checkpoint::load(&files.checkpoint, c.backbone, c.train_device)?;
@@ -524,7 +527,18 @@ fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
         )?),
         false => None,
     };
-    Ok(Encoder { backbone, head })
+    let prompt = match backbone.prompt_width() {
+        Some(width) if files.prompt.is_file() => Some(checkpoint::load_module(
+            Prompt::new(width, c.train_device),
+            &files.prompt,
+        )?),
+        _ => None,
+    };
+    Ok(Encoder {
+        backbone,
+        head,
+        prompt,
+    })
 }
 
 /// The steps of a cell: the protocol's environments, one joint step, or in a transfer matrix
@@ -636,10 +650,13 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         if let Some(head) = &learner.student.head {
             checkpoint::save_module(head, &files.head)?;
         }
+        if let Some(prompt) = &learner.student.prompt {
+            checkpoint::save_module(prompt, &files.prompt)?;
+        }
         checkpoint::save(&learner.student.backbone, c.backbone, &files.checkpoint)?;
         // Continue from the saved checkpoint, so an interrupted and resumed run is identical.
         learner.student = load_encoder(c, k)?;
-        let model = learner.student.backbone.valid();
+        let model = learner.student.valid();
         let mut memory_seconds = 0.0;
         if strategy.memory != Memory::None {
             let start = Instant::now();

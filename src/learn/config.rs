@@ -49,6 +49,22 @@ pub struct TrainingConfig {
     pub memory: MemoryConfig,
     #[serde(default)]
     pub distillation: DistillationConfig,
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub prompt: PromptConfig,
+}
+
+/// `[training.prompt]`: the prompt-only stage of LifelongPR's two-stage training (variants with
+/// `prompt = "two-stage"` or `"prompt-only"`); the backbone stage trains `continual_epochs` at
+/// the continual learning rate.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PromptConfig {
+    /// Epochs of the prompt-only stage of each later step (default: `continual_epochs`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
+    /// Its learning rate (default: the first step's; LifelongPR's is 5× the backbone stage's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
 }
 
 /// How many pool rows each query draws as negatives.
@@ -318,6 +334,9 @@ impl TrainingConfig {
         if self.epochs == 0 {
             return Err("training.epochs must be at least 1".into());
         }
+        if self.continual_epochs == Some(0) {
+            return Err("training.continual_epochs must be at least 1".into());
+        }
         if !self.optimizer.learning_rate.is_finite() || self.optimizer.learning_rate <= 0.0 {
             return Err("training.optimizer.learning_rate must be positive".into());
         }
@@ -355,6 +374,14 @@ impl TrainingConfig {
         }
         if !self.distillation.temperature.is_finite() || self.distillation.temperature <= 0.0 {
             return Err("training.distillation.temperature must be positive".into());
+        }
+        if self.prompt.epochs == Some(0) {
+            return Err("training.prompt.epochs must be at least 1: a stage with no epochs".into());
+        }
+        if let Some(lr) = self.prompt.learning_rate {
+            if !lr.is_finite() || lr <= 0.0 {
+                return Err("training.prompt.learning_rate must be positive".into());
+            }
         }
         Ok(())
     }

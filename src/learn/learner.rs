@@ -22,10 +22,11 @@ use super::input::{prepare_in_background, to_tensor, PreparedBatch};
 use super::momentum::momentum_update;
 use super::pairs::{batch_masks, epoch_batches, with_memory};
 use super::pool::FeaturePool;
-use super::strategy::{Distillation, Memory, Objective, Strategy};
+use super::strategy::{Distillation, Memory, Objective, Prompting, Strategy};
 use super::triplet::{batch_hard_triplet, mask_tensor};
 use crate::error::{Error, Result};
 use crate::model::encoder::Encoder;
+use crate::model::prompt::Prompt;
 use crate::model::{Backbone, BackboneEntry};
 use crate::sim::rng::stream;
 use burn::module::Module;
@@ -85,6 +86,45 @@ pub struct StepState {
     draws: ChaCha8Rng,
 }
 
+/// Which parameters a stage updates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Part {
+    /// Everything the student holds.
+    All,
+    /// The prompt alone, the backbone (and head) frozen.
+    Prompt,
+    /// The backbone and head, the prompt frozen.
+    Backbone,
+}
+
+impl Part {
+    fn label(self) -> &'static str {
+        match self {
+            Part::All => "",
+            Part::Prompt => "prompt ",
+            Part::Backbone => "backbone ",
+        }
+    }
+}
+
+/// Part of a step's training: what it updates, for how long, at what rate.
+struct Stage {
+    part: Part,
+    epochs: usize,
+    learning_rate: f64,
+    /// Distinguishes the random streams of a step's second stage from its first.
+    salt: Option<u64>,
+}
+
+impl Stage {
+    /// The random stream of `kind` at `epoch` of `step`: the one-stage streams unchanged.
+    fn path(&self, step: usize, epoch: usize, kind: u64) -> Vec<u64> {
+        let mut p = vec![step as u64, epoch as u64, kind];
+        p.extend(self.salt);
+        p
+    }
+}
+
 /// The loss of one batch and its parts.
 struct BatchLoss {
     total: Tensor<1>,
@@ -113,12 +153,18 @@ impl ContinualLearner {
         self.device.clone().without_autodiff()
     }
 
-    /// The epochs of step `step` as batches of sample indices.
-    fn plan(&self, set: &TrainingSet, step: usize, seed: u64) -> Vec<Vec<Vec<usize>>> {
+    /// The epochs of a stage of step `step` as batches of sample indices.
+    fn plan(
+        &self,
+        set: &TrainingSet,
+        step: usize,
+        seed: u64,
+        stage: &Stage,
+    ) -> Vec<Vec<Vec<usize>>> {
         let cfg = &self.config;
-        (0..cfg.epochs(step))
+        (0..stage.epochs)
             .map(|e| {
-                let rng = &mut stream(seed, &[step as u64, e as u64, 1]);
+                let rng = &mut stream(seed, &stage.path(step, e, 1));
                 match self.strategy.memory {
                     Memory::Review => with_memory(
                         epoch_batches(&set.tuples, set.current, cfg.pairs_per_batch, rng),
@@ -172,8 +218,61 @@ impl ContinualLearner {
         seed: u64,
         progress: bool,
     ) -> Result<TrainLog> {
+        // The teacher is the model as the last step left it: the step's new prompt comes after.
         let mut state = self.begin(set, step, seed);
+        if self.add_prompt(step, seed)? {
+            if let Some(key) = &mut state.key {
+                key.prompt = self.student.prompt.as_ref().map(|p| p.valid());
+            }
+        }
         self.train_with(&mut state, set, step, seed, progress)
+    }
+
+    /// Gives the student its prompt at the first step that has one; whether it did.
+    fn add_prompt(&mut self, step: usize, seed: u64) -> Result<bool> {
+        if step == 0 || self.strategy.prompt == Prompting::None || self.student.prompt.is_some() {
+            return Ok(false);
+        }
+        let width = self.student.backbone.prompt_width().ok_or_else(|| {
+            Error::Invalid(
+                "this backbone registers no input seam for a prompt; use prompt = \"none\"".into(),
+            )
+        })?;
+        self.device.seed(stream(seed, &[step as u64, 7]).next_u64());
+        self.student.prompt = Some(Prompt::new(width, &self.device));
+        Ok(true)
+    }
+
+    /// What step `step` trains, in order.
+    fn stages(&self, step: usize) -> Vec<Stage> {
+        let cfg = &self.config;
+        let backbone_rate = if step == 0 {
+            cfg.optimizer.learning_rate
+        } else {
+            cfg.optimizer
+                .continual_learning_rate
+                .unwrap_or(cfg.optimizer.learning_rate)
+        };
+        let whole = |part| Stage {
+            part,
+            epochs: cfg.epochs(step),
+            learning_rate: backbone_rate,
+            salt: None,
+        };
+        let prompt = Stage {
+            part: Part::Prompt,
+            epochs: cfg.prompt.epochs.unwrap_or(cfg.epochs(step)),
+            learning_rate: cfg
+                .prompt
+                .learning_rate
+                .unwrap_or(cfg.optimizer.learning_rate),
+            salt: Some(1),
+        };
+        match (step, self.strategy.prompt) {
+            (0, _) | (_, Prompting::None) | (_, Prompting::OneStage) => vec![whole(Part::All)],
+            (_, Prompting::TwoStage) => vec![prompt, whole(Part::Backbone)],
+            (_, Prompting::PromptOnly) => vec![prompt],
+        }
     }
 
     /// [`ContinualLearner::train_step`] with the step's state made by [`ContinualLearner::begin`].
@@ -185,7 +284,26 @@ impl ContinualLearner {
         seed: u64,
         progress: bool,
     ) -> Result<TrainLog> {
-        let plan = self.plan(set, step, seed);
+        let mut log = TrainLog::default();
+        for stage in self.stages(step) {
+            self.train_stage(state, set, step, seed, &stage, progress, &mut log)?;
+        }
+        Ok(log)
+    }
+
+    /// One stage of a step: its epochs, with a fresh optimiser, updating only `stage.part`.
+    #[allow(clippy::too_many_arguments)]
+    fn train_stage(
+        &mut self,
+        state: &mut StepState,
+        set: &TrainingSet,
+        step: usize,
+        seed: u64,
+        stage: &Stage,
+        progress: bool,
+        log: &mut TrainLog,
+    ) -> Result<()> {
+        let plan = self.plan(set, step, seed, stage);
         let total: usize = plan.iter().map(Vec::len).sum();
         if total == 0 {
             return Err(Error::Invalid(format!(
@@ -194,20 +312,26 @@ impl ContinualLearner {
             )));
         }
         let epochs = plan.len();
+        if self.student.prompt.is_some() {
+            // The prompt's dropout draws from the device: seeded per stage, so a resumed run
+            // draws what an uninterrupted one does.
+            self.device
+                .seed(stream(seed, &stage.path(step, 0, 8)).next_u64());
+        }
         let mut optim = self.config.optimizer.build();
-        let mut student = self.student.clone();
-        let mut log = TrainLog::default();
+        let mut student = self.stage_model(stage.part);
         let bar = progress_bar(total, &set.name, progress);
         let start = Instant::now();
+        let clouds_before = log.clouds;
         for (epoch, batches) in plan.into_iter().enumerate() {
-            let lr = self.config.learning_rate(step, epoch);
+            let lr = self.config.schedule.at(stage.learning_rate, epoch, epochs);
             let kd_weight = self.kd_weight(state, epoch, epochs);
             let rx = prepare_in_background(
                 set.clouds.clone(),
                 batches,
                 self.points,
                 self.config.augment,
-                stream(seed, &[step as u64, epoch as u64, 2]).next_u64(),
+                stream(seed, &stage.path(step, epoch, 2)).next_u64(),
             );
             for (b, batch) in rx.into_iter().enumerate() {
                 let loss = self.batch_loss(&student, state, set, step, &batch, kd_weight);
@@ -230,16 +354,50 @@ impl ContinualLearner {
                 log.current_clouds += batch.indices.iter().filter(|&&i| i < set.current).count();
                 bar.inc(1);
                 bar.set_message(format!(
-                    "epoch {}/{epochs} loss {value:.4} {:.1} clouds/s",
+                    "{}epoch {}/{epochs} loss {value:.4} {:.1} clouds/s",
+                    stage.part.label(),
                     epoch + 1,
-                    log.clouds as f64 / start.elapsed().as_secs_f64().max(1e-9)
+                    (log.clouds - clouds_before) as f64 / start.elapsed().as_secs_f64().max(1e-9)
                 ));
             }
         }
         bar.finish_and_clear();
-        log.seconds = start.elapsed().as_secs_f64();
-        self.student = student;
-        Ok(log)
+        log.seconds += start.elapsed().as_secs_f64();
+        self.student = self.after_stage(stage.part, student);
+        Ok(())
+    }
+
+    /// The student as a stage trains it: the parts it does not train frozen (no gradient,
+    /// BatchNorm on its running statistics, no dropout), still passing gradients through.
+    fn stage_model(&self, part: Part) -> Encoder {
+        let s = self.student.clone();
+        match part {
+            Part::All => s,
+            Part::Prompt => Encoder {
+                backbone: s.backbone.freeze(),
+                head: s.head.map(Module::freeze),
+                prompt: s.prompt,
+            },
+            Part::Backbone => Encoder {
+                prompt: s.prompt.map(Module::freeze),
+                ..s
+            },
+        }
+    }
+
+    /// The student after a stage: what it trained, and the frozen parts as they were.
+    fn after_stage(&self, part: Part, trained: Encoder) -> Encoder {
+        match part {
+            Part::All => trained,
+            Part::Prompt => Encoder {
+                prompt: trained.prompt,
+                ..self.student.clone()
+            },
+            Part::Backbone => Encoder {
+                prompt: self.student.prompt.clone(),
+                ..trained
+            },
+        }
     }
 
     /// λ at `epoch` of `epochs`.
@@ -322,7 +480,7 @@ impl ContinualLearner {
             let term = match self.strategy.distillation {
                 Distillation::None => None,
                 Distillation::StructureAware => {
-                    let old = teacher.backbone.forward(x_plain); // [2B, 256]
+                    let old = teacher.descriptor(x_plain); // [2B, 256]
                     Some(structure_aware_kd(f, old, kd.structure_margin))
                 }
                 Distillation::Distribution => {

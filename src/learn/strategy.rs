@@ -36,6 +36,19 @@ pub enum Distillation {
     Distribution,
 }
 
+/// LifelongPR's prompt at the backbone's input seam: from the second step on, trained with
+/// the backbone (one stage), before it with the backbone frozen and then the backbone with the
+/// prompt frozen (two stages), or alone.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Prompting {
+    #[default]
+    None,
+    OneStage,
+    TwoStage,
+    PromptOnly,
+}
+
 /// The parts of a continual learner.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Strategy {
@@ -46,6 +59,7 @@ pub struct Strategy {
     pub distillation: Distillation,
     /// Train once on every environment together (the upper bound), instead of step by step.
     pub joint: bool,
+    pub prompt: Prompting,
 }
 
 impl Strategy {
@@ -54,6 +68,12 @@ impl Strategy {
         if self.distillation == Distillation::Distribution && self.memory == Memory::None {
             return Err(
                 "distillation = \"distribution\" distils on the memory's clouds; it needs memory = \"review\" or \"replay\""
+                    .into(),
+            );
+        }
+        if self.joint && self.prompt != Prompting::None {
+            return Err(
+                "joint = true has one step; a prompt starts at the second (set prompt = \"none\")"
                     .into(),
             );
         }
@@ -88,6 +108,7 @@ pub const METHODS: &[(&str, Strategy)] = &[
             memory: Memory::None,
             distillation: Distillation::None,
             joint: false,
+            prompt: Prompting::None,
         },
     ),
     (
@@ -98,6 +119,7 @@ pub const METHODS: &[(&str, Strategy)] = &[
             memory: Memory::Replay,
             distillation: Distillation::StructureAware,
             joint: false,
+            prompt: Prompting::None,
         },
     ),
     (
@@ -108,6 +130,7 @@ pub const METHODS: &[(&str, Strategy)] = &[
             memory: Memory::Review,
             distillation: Distillation::Distribution,
             joint: false,
+            prompt: Prompting::None,
         },
     ),
 ];

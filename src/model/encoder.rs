@@ -1,8 +1,10 @@
 //! What a continual learner trains: a backbone and, when the variant asks for it, the
-//! projection head on top. Evaluation uses the backbone's descriptor alone.
+//! projection head on top and a prompt at the backbone's input seam. Evaluation uses the
+//! descriptor: the backbone's, behind the prompt when there is one.
 
 use super::head::ProjectionHead;
-use super::{Backbone, DESCRIPTOR_DIM};
+use super::prompt::Prompt;
+use super::{Backbone, Descriptor, DESCRIPTOR_DIM};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
@@ -13,6 +15,8 @@ pub const PROJECTION_DIM: usize = 128;
 pub struct Encoder {
     pub backbone: Backbone,
     pub head: Option<ProjectionHead>,
+    /// LifelongPR's prompt, from the second step on when the variant has one.
+    pub prompt: Option<Prompt>,
 }
 
 impl Encoder {
@@ -20,7 +24,14 @@ impl Encoder {
         Encoder {
             backbone,
             head: projector.then(|| ProjectionHead::new(DESCRIPTOR_DIM, PROJECTION_DIM, device)),
+            prompt: None,
         }
+    }
+
+    /// Clouds [B, N, 3] → descriptors f [B, 256], through the prompt when there is one.
+    pub fn descriptor(&self, clouds: Tensor<3>) -> Tensor<2> {
+        let prompt = self.prompt.as_ref().map(|p| p.forward(clouds.clone()));
+        self.backbone.forward_with_prompt(clouds, prompt)
     }
 
     /// Width of what [`Encoder::project`] returns.
@@ -43,8 +54,14 @@ impl Encoder {
 
     /// Clouds [B, N, 3] → (descriptors f [B, 256], projections [B, D]).
     pub fn forward(&self, clouds: Tensor<3>) -> (Tensor<2>, Tensor<2>) {
-        let f = self.backbone.forward(clouds);
+        let f = self.descriptor(clouds);
         let z = self.project(f.clone());
         (f, z)
+    }
+}
+
+impl Descriptor for Encoder {
+    fn describe(&self, clouds: Tensor<3>) -> Tensor<2> {
+        self.descriptor(clouds)
     }
 }

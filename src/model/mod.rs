@@ -80,6 +80,19 @@ impl Backbone {
     }
 }
 
+/// What evaluation describes clouds with: a backbone, or an [`encoder::Encoder`] whose prompt
+/// enters its backbone's seam.
+pub trait Descriptor {
+    /// Clouds [B, N, 3] → descriptors [B, 256].
+    fn describe(&self, clouds: Tensor<3>) -> Tensor<2>;
+}
+
+impl Descriptor for Backbone {
+    fn describe(&self, clouds: Tensor<3>) -> Tensor<2> {
+        self.forward(clouds)
+    }
+}
+
 /// Width of every backbone's descriptor.
 pub const DESCRIPTOR_DIM: usize = 256;
 
