@@ -377,7 +377,7 @@ fn prompt_stages_train_only_what_they_name() {
     assert!(!backbone_moved, "the prompt-only stage moved the backbone");
     let (backbone_moved, _, two) = run(
         Prompting::TwoStage,
-        "[prompt]\nepochs = 2\nlearning_rate = 0.001",
+        "[prompt]\nepochs = 2\nlearning_rate_factor = 0.1",
     );
     assert!(backbone_moved);
     // Two stages: the prompt's two epochs, then the backbone's one.
@@ -387,7 +387,10 @@ fn prompt_stages_train_only_what_they_name() {
     assert_eq!(one.losses.len(), only.losses.len());
     // A fresh prompt trained by its stage differs from the same prompt untrained.
     let (_, trained, _) = run(Prompting::PromptOnly, "");
-    let (_, untrained, _) = run(Prompting::PromptOnly, "[prompt]\nlearning_rate = 1e-30");
+    let (_, untrained, _) = run(
+        Prompting::PromptOnly,
+        "[prompt]\nlearning_rate_factor = 1e-30",
+    );
     assert_ne!(
         trained, untrained,
         "the prompt stage did not train the prompt"

@@ -349,6 +349,15 @@ fn unsupported_variants_and_bad_keys_are_refused() {
             "unknown variant `oldest`",
         ),
         ("name = \"x\"\nselection = \"greedy\"", "memory = \"none\""),
+        ("name = \"x\"\nprompt = \"three-stage\"", "unknown variant `three-stage`"),
+        (
+            "name = \"x\"\nprompt = \"two-stage\"\njoint = true",
+            "a prompt starts at the second",
+        ),
+        (
+            "name = \"x\"\nprompt = \"two-stage\"\n[training.prompt]\nepochs = 0",
+            "training.prompt.epochs must be at least 1",
+        ),
     ] {
         let tmp = tempfile::tempdir().unwrap();
         let path = tmp.path().join("policy.toml");

@@ -55,16 +55,22 @@ pub struct TrainingConfig {
 
 /// `[training.prompt]`: the prompt-only stage of LifelongPR's two-stage training (variants with
 /// `prompt = "two-stage"` or `"prompt-only"`); the backbone stage trains `continual_epochs` at
-/// the continual learning rate.
+/// the continual learning rate, as every method's later steps do.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PromptConfig {
     /// Epochs of the prompt-only stage of each later step (default: `continual_epochs`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub epochs: Option<usize>,
-    /// Its learning rate (default: the first step's; LifelongPR's is 5× the backbone stage's).
+    /// Its learning rate over the backbone stage's (default 5: LifelongPR's 1e-3 against 2e-4).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub learning_rate: Option<f64>,
+    pub learning_rate_factor: Option<f64>,
+}
+
+impl PromptConfig {
+    pub fn learning_rate_factor(&self) -> f64 {
+        self.learning_rate_factor.unwrap_or(5.0)
+    }
 }
 
 /// How many pool rows each query draws as negatives.
@@ -378,9 +384,9 @@ impl TrainingConfig {
         if self.prompt.epochs == Some(0) {
             return Err("training.prompt.epochs must be at least 1: a stage with no epochs".into());
         }
-        if let Some(lr) = self.prompt.learning_rate {
-            if !lr.is_finite() || lr <= 0.0 {
-                return Err("training.prompt.learning_rate must be positive".into());
+        if let Some(f) = self.prompt.learning_rate_factor {
+            if !f.is_finite() || f <= 0.0 {
+                return Err("training.prompt.learning_rate_factor must be positive".into());
             }
         }
         Ok(())

@@ -262,10 +262,7 @@ impl ContinualLearner {
         let prompt = Stage {
             part: Part::Prompt,
             epochs: cfg.prompt.epochs.unwrap_or(cfg.epochs(step)),
-            learning_rate: cfg
-                .prompt
-                .learning_rate
-                .unwrap_or(cfg.optimizer.learning_rate),
+            learning_rate: backbone_rate * cfg.prompt.learning_rate_factor(),
             salt: Some(1),
         };
         match (step, self.strategy.prompt) {
