@@ -53,7 +53,7 @@ pub fn evaluate_checkpoint(
 ) -> crate::Result<Evaluation> {
     let meta = crate::model::checkpoint::meta(path)?;
     let entry = crate::model::backbone(&meta.backbone)?;
-    let model = crate::model::checkpoint::load(path, &meta.backbone, device)?;
+    let model = crate::model::checkpoint::load_descriptor(path, &meta.backbone, device)?;
     Ok(super::learned::evaluate_backbone(
         &model,
         entry.points,

@@ -295,7 +295,7 @@ fn tsne_figure(
     let points = backbone(b)?.points;
     let mut panels = vec![];
     for (variant, step, ckpt) in wanted {
-        let model = checkpoint::load(&ckpt, b, device)?;
+        let model = checkpoint::load_descriptor(&ckpt, b, device)?;
         let d = describe(&model, &clouds, points, exp.eval_batch.max(1), device);
         let rows: Vec<Vec<f32>> = (0..d.len()).map(|i| d.row(i).to_vec()).collect();
         panels.push(Scatter {

@@ -505,7 +505,7 @@ fn step_files(dir: &Path, k: usize) -> StepFiles {
     StepFiles {
         checkpoint: dir.join(format!("step{k}.bpk")),
         head: dir.join(format!("step{k}.head.bpk")),
-        prompt: dir.join(format!("step{k}.prompt.bpk")),
+        prompt: checkpoint::prompt_path(&dir.join(format!("step{k}.bpk"))),
         memory: dir.join(format!("step{k}.memory.json")),
         row: dir.join(format!("row{k}.json")),
     }
@@ -677,6 +677,8 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             );
             memory_seconds = start.elapsed().as_secs_f64();
             memory.save(&files.memory)?;
+            // Go on with what a resumed run reads back (the greedy scores, to the last bit).
+            memory = MemoryBank::load(&files.memory)?;
         }
         let recalls = evaluate_held_out(
             &model,

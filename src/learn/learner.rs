@@ -474,29 +474,34 @@ impl ContinualLearner {
         let mut distillation = None;
         if let Some(teacher) = &state.teacher {
             let kd = &cfg.distillation;
+            // The batch rows that are memory clouds (under review: the batch's second part).
+            let rows: Vec<i64> = (0..n)
+                .filter(|&r| batch.indices[r] >= set.current)
+                .map(|r| r as i64)
+                .collect();
+            let rows_t = |d: &Device| {
+                Tensor::<1, Int>::from_data(TensorData::new(rows.clone(), [rows.len()]), d)
+            };
             let term = match self.strategy.distillation {
                 Distillation::None => None,
+                // InCloud (replay) distils every cloud of the batch; beside memory review, as
+                // LifelongPR does, only the memory's.
+                Distillation::StructureAware if self.strategy.memory == Memory::Review => {
+                    (rows.len() >= 3).then(|| {
+                        let old = teacher.descriptor(x_plain.select(0, rows_t(&self.plain())));
+                        let new = f.clone().select(0, rows_t(&self.device));
+                        structure_aware_kd(new, old, kd.structure_margin)
+                    })
+                }
                 Distillation::StructureAware => {
                     let old = teacher.descriptor(x_plain); // [2B, 256]
                     Some(structure_aware_kd(f, old, kd.structure_margin))
                 }
-                Distillation::Distribution => {
-                    let rows: Vec<i64> = (0..n)
-                        .filter(|&r| batch.indices[r] >= set.current)
-                        .map(|r| r as i64)
-                        .collect();
-                    (rows.len() >= 2).then(|| {
-                        let rows_t = |d: &Device| {
-                            Tensor::<1, Int>::from_data(
-                                TensorData::new(rows.clone(), [rows.len()]),
-                                d,
-                            )
-                        };
-                        let (_, z_old) = teacher.forward(x_plain.select(0, rows_t(&self.plain())));
-                        let z_new = z.select(0, rows_t(&self.device));
-                        distribution_kd(z_new, z_old, kd.temperature, kd.diagonal)
-                    })
-                }
+                Distillation::Distribution => (rows.len() >= 2).then(|| {
+                    let (_, z_old) = teacher.forward(x_plain.select(0, rows_t(&self.plain())));
+                    let z_new = z.select(0, rows_t(&self.device));
+                    distribution_kd(z_new, z_old, kd.temperature, kd.diagonal)
+                }),
             };
             if let Some(term) = term {
                 distillation = Some(term.clone().into_scalar::<f32>() as f64);

@@ -100,7 +100,7 @@ impl PlaceIndex {
             .collect();
         let meta = checkpoint::meta(opts.checkpoint)?;
         let entry = backbone(&meta.backbone)?;
-        let model = checkpoint::load(opts.checkpoint, &meta.backbone, device)?;
+        let model = checkpoint::load_descriptor(opts.checkpoint, &meta.backbone, device)?;
         let clouds: Vec<_> = keep.iter().map(|&i| env.test.clouds[i].clone()).collect();
         let descriptors = describe(&model, &clouds, entry.points, 64, device);
         let places = keep

@@ -10,7 +10,8 @@ use crate::data::protocol::Format;
 use crate::error::{Error, Result};
 use crate::eval::knn::select_best;
 use crate::eval::learned::describe;
-use crate::model::{backbone, checkpoint, Backbone};
+use crate::model::encoder::Encoder;
+use crate::model::{backbone, checkpoint};
 use crate::ros::mcap::{McapReader, Record};
 use crate::ros::messages::PointCloud2;
 use crate::ros::topics::{bag_topics, cloud_topic};
@@ -54,7 +55,7 @@ pub struct Localized {
 /// The index's model, checked against the checkpoint it was built with.
 pub struct Localizer {
     pub index: PlaceIndex,
-    model: Backbone,
+    model: Encoder,
     points: usize,
     device: Device,
 }
@@ -63,7 +64,7 @@ impl Localizer {
     pub fn new(index_path: &Path, checkpoint_path: &Path, device: &Device) -> Result<Localizer> {
         let index = PlaceIndex::load(index_path)?;
         index.check_checkpoint(index_path, checkpoint_path)?;
-        let model = checkpoint::load(checkpoint_path, &index.header.backbone, device)?;
+        let model = checkpoint::load_descriptor(checkpoint_path, &index.header.backbone, device)?;
         Ok(Localizer {
             points: backbone(&index.header.backbone)?.points,
             index,

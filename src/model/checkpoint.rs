@@ -1,6 +1,8 @@
 //! Checkpoints: a backbone's parameters (Burn's burnpack file, always of the evaluation-mode
 //! model) and a JSON sidecar naming the registered backbone they belong to.
 
+use super::encoder::Encoder;
+use super::prompt::Prompt;
 use super::{backbone, Backbone};
 use crate::error::{Error, IoContext, Result};
 use crate::fsutil::write_atomic;
@@ -78,5 +80,28 @@ pub fn load(path: &Path, name: &str, device: &Device) -> Result<Backbone> {
             message: message.replace("the model", &format!("backbone `{name}`")),
         },
         e => e,
+    })
+}
+
+/// The prompt saved beside a checkpoint (`stepK.bpk` → `stepK.prompt.bpk`).
+pub fn prompt_path(checkpoint: &Path) -> PathBuf {
+    checkpoint.with_extension("prompt.bpk")
+}
+
+/// What describes clouds after a step: the backbone checkpoint, behind the prompt saved beside
+/// it when the cell trained one.
+pub fn load_descriptor(path: &Path, name: &str, device: &Device) -> Result<Encoder> {
+    let backbone = load(path, name, device)?;
+    let prompt_file = prompt_path(path);
+    let prompt = match backbone.prompt_width() {
+        Some(width) if prompt_file.is_file() => {
+            Some(load_module(Prompt::new(width, device), &prompt_file)?)
+        }
+        _ => None,
+    };
+    Ok(Encoder {
+        backbone,
+        head: None,
+        prompt,
     })
 }
