@@ -322,15 +322,15 @@ impl TrainingConfig {
         self.memory.pairs_per_batch.unwrap_or(self.pairs_per_batch)
     }
 
-    pub fn learning_rate(&self, step: usize, epoch: usize) -> f64 {
-        let base = if step == 0 {
+    /// The learning rate step `step` starts from, before the schedule.
+    pub fn base_learning_rate(&self, step: usize) -> f64 {
+        if step == 0 {
             self.optimizer.learning_rate
         } else {
             self.optimizer
                 .continual_learning_rate
                 .unwrap_or(self.optimizer.learning_rate)
-        };
-        self.schedule.at(base, epoch, self.epochs(step))
+        }
     }
 
     pub fn validate(&self) -> Result<(), String> {

@@ -246,13 +246,7 @@ impl ContinualLearner {
     /// What step `step` trains, in order.
     fn stages(&self, step: usize) -> Vec<Stage> {
         let cfg = &self.config;
-        let backbone_rate = if step == 0 {
-            cfg.optimizer.learning_rate
-        } else {
-            cfg.optimizer
-                .continual_learning_rate
-                .unwrap_or(cfg.optimizer.learning_rate)
-        };
+        let backbone_rate = cfg.base_learning_rate(step);
         let whole = |part| Stage {
             part,
             epochs: cfg.epochs(step),
