@@ -6,6 +6,12 @@ mod common;
 use ccl::backend::BackendKind;
 use ccl::experiment::runner::{run, RunOptions};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// Burn's random draws (initialisation, the prompt's dropout) come from one generator per
+/// process, seeded by each run: two runs training at once in one process would draw from each
+/// other's stream, so the tests that train take turns.
+static TRAINING: Mutex<()> = Mutex::new(());
 
 fn options(tmp: &Path, out: &str) -> RunOptions {
     RunOptions {
@@ -26,6 +32,7 @@ fn smoke_experiment() -> PathBuf {
 
 #[test]
 fn smoke_experiment_runs_resumes_and_refuses_changes() {
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     let opts = options(tmp.path(), "out");
     let (out, cells) = run(&smoke_experiment(), &opts).unwrap();
@@ -461,6 +468,7 @@ fn every_shipped_experiment_file_is_valid() {
 
 #[test]
 fn transfer_matrix_sweep_and_benchmark_identity_on_the_smoke_preset() {
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     // The shipped transfer-matrix experiment, on the smoke preset, one backbone and seed.

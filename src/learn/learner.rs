@@ -304,8 +304,8 @@ impl ContinualLearner {
         }
         let epochs = plan.len();
         if self.student.prompt.is_some() {
-            // The prompt's dropout draws from the device: seeded per stage, so a resumed run
-            // draws what an uninterrupted one does.
+            // The prompt's dropout draws from the backend's generator (one per process): seeded
+            // per stage, so a resumed run draws what an uninterrupted one does.
             self.device
                 .seed(stream(seed, &stage.path(step, 0, 8)).next_u64());
         }
