@@ -140,7 +140,7 @@ enum Command {
         batch: usize,
         #[arg(long, default_value_t = 5)]
         iterations: usize,
-        /// The method of the timed training step: fine-tuning, incloud or ccl.
+        /// The method of the timed training step: fine-tuning, incloud, ccl or lifelongpr.
         #[arg(long, default_value = "fine-tuning")]
         variant: String,
         /// Time Burn's composed BatchNorm and ReLU instead of the fused operation (flex).

@@ -306,7 +306,7 @@ fn the_teacher_is_frozen_and_receives_no_gradient() {
 
 #[test]
 fn every_method_trains_a_continual_step() {
-    for name in ["fine-tuning", "incloud", "ccl"] {
+    for &(name, _) in ccl::learn::strategy::METHODS {
         let train = flex().autodiff();
         let strategy = method(name).unwrap();
         let mut learner = ContinualLearner::new(
@@ -434,52 +434,115 @@ proptest! {
     }
 }
 
-#[test]
-fn backends_agree_on_a_ccl_step() {
+/// One batch of four current pairs beside four memory pairs, in a continual step, from the
+/// same initial weights (`reference`) on every backend: (backend, the step's losses, its KD
+/// terms), batch by batch.
+fn step_on_every_backend(
+    variant: &str,
+    reference: &Encoder,
+    config: TrainingConfig,
+) -> Vec<(BackendKind, Vec<f64>, Vec<f64>)> {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ref.bpk");
     let head_path = dir.path().join("head.bpk");
-    let reference = encoder(&flex(), 6);
+    let prompt_path = dir.path().join("prompt.bpk");
     ccl::model::checkpoint::save(&reference.backbone, "pointnetvlad-small", &path).unwrap();
-    ccl::model::checkpoint::save_module(reference.head.as_ref().unwrap(), &head_path).unwrap();
-    // One batch of four current pairs beside four memory pairs, in a continual step: the
-    // key pass, the pool, the teacher and both losses all take part.
+    if let Some(head) = &reference.head {
+        ccl::model::checkpoint::save_module(head, &head_path).unwrap();
+    }
+    if let Some(prompt) = &reference.prompt {
+        ccl::model::checkpoint::save_module(prompt, &prompt_path).unwrap();
+    }
     let mut set = toy_set(8);
     set.current = 8;
     set.memory_pairs = (4..8).map(|p| [2 * p, 2 * p + 1]).collect();
-    let mut results = vec![];
-    for kind in backends() {
-        let train = kind.device().unwrap().autodiff();
-        let backbone = ccl::model::checkpoint::load(&path, "pointnetvlad-small", &train).unwrap();
-        let head = ccl::model::checkpoint::load_module(
-            ccl::model::head::ProjectionHead::new(256, 128, &train),
-            &head_path,
-        )
-        .unwrap();
-        let mut learner = ContinualLearner::new(
-            Encoder {
-                backbone,
-                head: Some(head),
-                prompt: None,
-            },
-            method("ccl").unwrap(),
-            config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),
-            256,
-            &train,
-        );
-        let log = learner.train_step(&set, 1, 9, false).unwrap();
-        assert_eq!(log.losses.len(), 1);
-        results.push((kind, log.losses[0], log.distillation[0]));
+    backends()
+        .into_iter()
+        .map(|kind| {
+            let train = kind.device().unwrap().autodiff();
+            let backbone =
+                ccl::model::checkpoint::load(&path, "pointnetvlad-small", &train).unwrap();
+            let head = reference.head.as_ref().map(|_| {
+                ccl::model::checkpoint::load_module(
+                    ccl::model::head::ProjectionHead::new(256, 128, &train),
+                    &head_path,
+                )
+                .unwrap()
+            });
+            let prompt = reference.prompt.as_ref().map(|p| {
+                ccl::model::checkpoint::load_module(
+                    ccl::model::prompt::Prompt::new(p.width(), &train)
+                        .with_dropout(config.prompt.dropout()),
+                    &prompt_path,
+                )
+                .unwrap()
+            });
+            let mut learner = ContinualLearner::new(
+                Encoder {
+                    backbone,
+                    head,
+                    prompt,
+                },
+                method(variant).unwrap(),
+                config.clone(),
+                256,
+                &train,
+            );
+            let log = learner.train_step(&set, 1, 9, false).unwrap();
+            (kind, log.losses, log.distillation)
+        })
+        .collect()
+}
+
+/// Every batch's loss and KD term agree with the first backend's within `tolerance`
+/// (relative, or absolute below 1 and 0.01).
+fn assert_agree(results: &[(BackendKind, Vec<f64>, Vec<f64>)], tolerance: f64) {
+    let (_, losses, kd) = &results[0];
+    assert!(!losses.is_empty() && kd.len() == losses.len());
+    for (kind, l, d) in &results[1..] {
+        assert_eq!(l.len(), losses.len(), "{kind:?}: batches");
+        for (b, (&l, &l0)) in l.iter().zip(losses).enumerate() {
+            assert!(
+                (l - l0).abs() < tolerance * l0.abs().max(1.0),
+                "{kind:?}, batch {b}: loss {l} vs {l0}"
+            );
+        }
+        for (b, (&d, &d0)) in d.iter().zip(kd).enumerate() {
+            assert!(
+                (d - d0).abs() < tolerance * d0.abs().max(1e-2),
+                "{kind:?}, batch {b}: KD {d} vs {d0}"
+            );
+        }
     }
-    let (_, l0, d0) = results[0];
-    for &(kind, l, d) in &results[1..] {
-        assert!(
-            (l - l0).abs() < 1e-3 * l0.abs().max(1.0),
-            "{kind:?}: loss {l} vs {l0}"
-        );
-        assert!(
-            (d - d0).abs() < 1e-3 * d0.abs().max(1e-2),
-            "{kind:?}: KD {d} vs {d0}"
-        );
-    }
+}
+
+/// CCL's continual step: the key pass, the pool, the teacher and both losses all take part.
+#[test]
+fn backends_agree_on_a_ccl_step() {
+    let results = step_on_every_backend(
+        "ccl",
+        &encoder(&flex(), 6),
+        config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),
+    );
+    assert_eq!(results.len(), backends().len());
+    assert_agree(&results, 1e-3);
+}
+
+/// LifelongPR's continual step: the prompt's stage (backbone frozen), then the backbone's
+/// (prompt frozen), triplet and structure-aware KD over the memory pairs, every batch after the
+/// first computed from weights the step has updated. The prompt's dropout is off (with it, each
+/// backend draws its own masks), and the optimiser is SGD: Adam's first update is lr × sign(g),
+/// so a gradient that is zero up to rounding moves its weight a whole step one way or the other.
+#[test]
+fn backends_agree_on_a_lifelongpr_step() {
+    let device = flex();
+    let mut reference = encoder_without_head(&device, 6);
+    reference.prompt = Some(ccl::model::prompt::Prompt::new(3, &device));
+    let config = toml::from_str(
+        "epochs = 1\npairs_per_batch = 4\naugment = false\n[optimizer]\nkind = \"sgd\"\nlearning_rate = 0.01\n[prompt]\ndropout = 0.0",
+    )
+    .unwrap();
+    let results = step_on_every_backend("lifelongpr", &reference, config);
+    assert_eq!(results[0].1.len(), 2, "one batch in each stage");
+    assert_agree(&results, 1e-4);
 }

@@ -365,6 +365,10 @@ fn unsupported_variants_and_bad_keys_are_refused() {
             "name = \"x\"\nprompt = \"two-stage\"\n[training.prompt]\nepochs = 0",
             "training.prompt.epochs must be at least 1",
         ),
+        (
+            "name = \"x\"\nprompt = \"two-stage\"\n[training.prompt]\ndropout = 1.0",
+            "training.prompt.dropout must be in [0, 1)",
+        ),
     ] {
         let tmp = tempfile::tempdir().unwrap();
         let path = tmp.path().join("policy.toml");

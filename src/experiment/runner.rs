@@ -529,7 +529,7 @@ fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
     };
     let prompt = match backbone.prompt_width() {
         Some(width) if files.prompt.is_file() => Some(checkpoint::load_module(
-            Prompt::new(width, c.train_device),
+            Prompt::new(width, c.train_device).with_dropout(c.training.prompt.dropout()),
             &files.prompt,
         )?),
         _ => None,

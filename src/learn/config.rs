@@ -65,9 +65,16 @@ pub struct PromptConfig {
     /// Its learning rate over the backbone stage's (default 5: LifelongPR's 1e-3 against 2e-4).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learning_rate_factor: Option<f64>,
+    /// Dropout in the prompt's FFN while it trains (default 0.5, LifelongPR's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dropout: Option<f64>,
 }
 
 impl PromptConfig {
+    pub fn dropout(&self) -> f64 {
+        self.dropout.unwrap_or(crate::model::prompt::DROPOUT)
+    }
+
     pub fn learning_rate_factor(&self) -> f64 {
         self.learning_rate_factor.unwrap_or(5.0)
     }
@@ -387,6 +394,11 @@ impl TrainingConfig {
         if let Some(f) = self.prompt.learning_rate_factor {
             if !f.is_finite() || f <= 0.0 {
                 return Err("training.prompt.learning_rate_factor must be positive".into());
+            }
+        }
+        if let Some(p) = self.prompt.dropout {
+            if !(0.0..1.0).contains(&p) {
+                return Err("training.prompt.dropout must be in [0, 1)".into());
             }
         }
         Ok(())

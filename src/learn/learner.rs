@@ -239,7 +239,8 @@ impl ContinualLearner {
             )
         })?;
         self.device.seed(stream(seed, &[step as u64, 7]).next_u64());
-        self.student.prompt = Some(Prompt::new(width, &self.device));
+        self.student.prompt =
+            Some(Prompt::new(width, &self.device).with_dropout(self.config.prompt.dropout()));
         Ok(true)
     }
 

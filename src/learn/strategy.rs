@@ -98,7 +98,8 @@ impl Strategy {
     }
 }
 
-/// The three methods of the paper's comparison, by name (for `ccl bench --variant`).
+/// The methods of the comparison, by name (for `ccl bench --variant`). LifelongPR's memory
+/// policies are not a strategy's but the memory's (`[training.memory]`).
 pub const METHODS: &[(&str, Strategy)] = &[
     (
         "fine-tuning",
@@ -131,6 +132,17 @@ pub const METHODS: &[(&str, Strategy)] = &[
             distillation: Distillation::Distribution,
             joint: false,
             prompt: Prompting::None,
+        },
+    ),
+    (
+        "lifelongpr",
+        Strategy {
+            objective: Objective::Triplet,
+            projector: false,
+            memory: Memory::Review,
+            distillation: Distillation::StructureAware,
+            joint: false,
+            prompt: Prompting::TwoStage,
         },
     ),
 ];

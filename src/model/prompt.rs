@@ -23,6 +23,8 @@ const QUERIES: usize = 64;
 const HEADS: usize = 4;
 const BLOCKS: usize = 2;
 const FFN: usize = 64;
+/// Dropout in the shared FFN, LifelongPR's.
+pub const DROPOUT: f64 = 0.5;
 
 /// Attention from `x` to `source`, then an MLP on [x ‖ message] added to x.
 #[derive(Module, Debug)]
@@ -100,10 +102,17 @@ impl Prompt {
                 .collect(),
             ffn_in: LinearConfig::new(WIDTH, FFN).init(device),
             ffn_out: LinearConfig::new(FFN, WIDTH).init(device),
-            dropout: DropoutConfig::new(0.5).init(),
+            dropout: DropoutConfig::new(DROPOUT).init(),
             out_in: LinearConfig::new(WIDTH, FFN).init(device),
             out: LinearConfig::new(FFN, width).init(device),
         }
+    }
+
+    /// The same prompt with dropout `p` in its FFN (LifelongPR's is 0.5). At 0 a training step
+    /// is deterministic, so backends can be compared; above it each backend draws its own masks.
+    pub fn with_dropout(mut self, p: f64) -> Prompt {
+        self.dropout = DropoutConfig::new(p).init();
+        self
     }
 
     /// Values per point this prompt adds.
