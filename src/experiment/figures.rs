@@ -10,7 +10,7 @@
 //! - `figures/tsne-<backbone>`: descriptors of the first two environments after steps 1 and 2.
 
 use super::config::Experiment;
-use super::report::{mean_std, write_reports, CellResult, RESULTS_FORMAT};
+use super::report::{mean_pm, mean_std, write_reports, CellResult, RESULTS_FORMAT};
 use super::transfer::TransferMatrix;
 use crate::data::environment::{load_all, LoadParts};
 use crate::data::protocol::Protocol;
@@ -342,16 +342,15 @@ fn generalisation(exp: &Experiment, cells: &[CellResult]) -> String {
             }
             let cols: Vec<String> = (0..envs.len())
                 .map(|j| {
-                    let (m, sd) =
-                        mean_std(&g.iter().map(|c| c.recall_matrix[0][j]).collect::<Vec<_>>());
+                    let r1 = mean_pm(&g.iter().map(|c| c.recall_matrix[0][j]).collect::<Vec<_>>());
                     let pct: Vec<f64> = g
                         .iter()
                         .filter_map(|c| c.recall_at_1_percent[0][j])
                         .collect();
                     if pct.is_empty() {
-                        format!("{m:.1} ± {sd:.1}")
+                        r1
                     } else {
-                        format!("{m:.1} ± {sd:.1} / {:.1}", mean_std(&pct).0)
+                        format!("{r1} / {:.1}", mean_std(&pct).0)
                     }
                 })
                 .collect();

@@ -53,6 +53,16 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// "mean ± std" over seeds, or the one value where there is one seed (no spread to show).
+pub fn mean_pm(v: &[f64]) -> String {
+    let (m, sd) = mean_std(v);
+    if v.len() > 1 {
+        format!("{m:.1} ± {sd:.1}")
+    } else {
+        format!("{m:.1}")
+    }
+}
+
 fn matrix_csv(c: &CellResult) -> String {
     let mut s = format!("after_step,{}\n", c.environments.join(","));
     for (i, row) in c.recall_matrix.iter().enumerate() {
@@ -96,8 +106,7 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
                 continue;
             }
             let stat = |metric: fn(&CellResult) -> f64| {
-                let (m, sd) = mean_std(&group.iter().map(|c| metric(c)).collect::<Vec<_>>());
-                format!("{m:.1} ± {sd:.1}")
+                mean_pm(&group.iter().map(|c| metric(c)).collect::<Vec<_>>())
             };
             // One training step (joint training) forgets nothing by construction.
             let forgot = |metric: fn(&CellResult) -> f64| {
@@ -281,4 +290,15 @@ pub fn write_reports(
         (serde_json::to_string_pretty(&json).unwrap() + "\n").as_bytes(),
     )?;
     write_atomic(&out.join("table.md"), table(exp, cells).as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mean_pm;
+
+    #[test]
+    fn one_seed_shows_no_spread() {
+        assert_eq!(mean_pm(&[50.0]), "50.0");
+        assert_eq!(mean_pm(&[1.0, 3.0]), "2.0 ± 1.4");
+    }
 }
