@@ -153,7 +153,8 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         .collect();
     assert!(before == after, "figures changed between two reports");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    let step1 = format!("{:.1} ±", cells[0].recall_matrix[0][1]);
+    // One seed: the value alone, no spread.
+    let step1 = format!("| {:.1} |", cells[0].recall_matrix[0][1]);
     assert!(
         md.contains("After the first step") && md.contains(&step1),
         "{md}"
