@@ -445,13 +445,13 @@ fn step_on_every_backend(
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ref.bpk");
     let head_path = dir.path().join("head.bpk");
-    let prompt_path = dir.path().join("prompt.bpk");
     ccl::model::checkpoint::save(&reference.backbone, "pointnetvlad-small", &path).unwrap();
     if let Some(head) = &reference.head {
         ccl::model::checkpoint::save_module(head, &head_path).unwrap();
     }
     if let Some(prompt) = &reference.prompt {
-        ccl::model::checkpoint::save_module(prompt, &prompt_path).unwrap();
+        ccl::model::checkpoint::save_module(prompt, &ccl::model::checkpoint::prompt_path(&path))
+            .unwrap();
     }
     let mut set = toy_set(8);
     set.current = 8;
@@ -469,14 +469,10 @@ fn step_on_every_backend(
                 )
                 .unwrap()
             });
-            let prompt = reference.prompt.as_ref().map(|p| {
-                ccl::model::checkpoint::load_module(
-                    ccl::model::prompt::Prompt::new(p.width(), &train)
-                        .with_dropout(config.prompt.dropout()),
-                    &prompt_path,
-                )
+            let prompt = ccl::model::checkpoint::load_prompt(&path, &backbone, &train)
                 .unwrap()
-            });
+                .map(|p| p.with_dropout(config.prompt.dropout()));
+            assert_eq!(prompt.is_some(), reference.prompt.is_some());
             let mut learner = ContinualLearner::new(
                 Encoder {
                     backbone,

@@ -209,33 +209,39 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         .to_string();
     assert!(e.contains("results.json") && e.contains("format"), "{e}");
 
+    // What steps 3 and 4 of a cell wrote (`K`: the step) is removed, as if killed after step 2.
+    let kill_after_step_2 = |dir: &std::path::Path, files: &[&str]| {
+        for k in 2..4 {
+            for f in files {
+                std::fs::remove_file(dir.join(f.replace('K', &k.to_string()))).unwrap();
+            }
+        }
+    };
     // CCL killed mid-protocol (after step 2): resuming reloads its model, head and memory and
     // reaches the same final recall matrix as the uninterrupted run.
-    for k in 2..4 {
-        for f in [
-            format!("row{k}.json"),
-            format!("step{k}.bpk"),
-            format!("step{k}.head.bpk"),
-            format!("step{k}.memory.json"),
-        ] {
-            std::fs::remove_file(ccl_dir.join(f)).unwrap();
-        }
-    }
+    kill_after_step_2(
+        &ccl_dir,
+        &[
+            "rowK.json",
+            "stepK.bpk",
+            "stepK.head.bpk",
+            "stepK.memory.json",
+        ],
+    );
     let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
     assert_eq!(resumed[2].recall_matrix, ccl.recall_matrix);
     assert_eq!(resumed[2].memory, ccl.memory);
     // The same for LifelongPR, whose prompt and scored memory are reloaded too.
     let lifelongpr_dir = out.join("cells/lifelongpr__pointnetvlad-small__s1");
-    for k in 2..4 {
-        for f in [
-            format!("row{k}.json"),
-            format!("step{k}.bpk"),
-            format!("step{k}.prompt.bpk"),
-            format!("step{k}.memory.json"),
-        ] {
-            std::fs::remove_file(lifelongpr_dir.join(f)).unwrap();
-        }
-    }
+    kill_after_step_2(
+        &lifelongpr_dir,
+        &[
+            "rowK.json",
+            "stepK.bpk",
+            "stepK.prompt.bpk",
+            "stepK.memory.json",
+        ],
+    );
     let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
     assert_eq!(resumed[1].recall_matrix, cells[1].recall_matrix);
     assert_eq!(resumed[1].memory, cells[1].memory);

@@ -2,7 +2,7 @@
 //! variants, backbones, seeds and the training settings. A new variant is a table here, not code.
 
 use crate::error::{Error, IoContext, Result};
-use crate::learn::config::{Forget, Negatives, Selection, TrainingConfig};
+use crate::learn::config::{is_default, Forget, Negatives, Selection, TrainingConfig};
 use crate::learn::strategy::Prompting;
 pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
 use crate::sim::Preset;
@@ -393,11 +393,6 @@ impl Experiment {
         }
         self.training.validate()
     }
-}
-
-/// For keys whose default is left out of the resolved configuration (and so of fingerprints).
-fn is_default<T: Default + PartialEq>(v: &T) -> bool {
-    *v == T::default()
 }
 
 #[cfg(test)]

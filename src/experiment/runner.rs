@@ -19,7 +19,6 @@ use crate::learn::strategy::Memory;
 use crate::model::encoder::Encoder;
 use crate::model::encoder::PROJECTION_DIM;
 use crate::model::head::ProjectionHead;
-use crate::model::prompt::Prompt;
 use crate::model::{backbone, checkpoint, DESCRIPTOR_DIM};
 use crate::sim::rng::stream;
 use crate::sim::{generate, GenerateOptions, Preset};
@@ -502,10 +501,11 @@ struct StepFiles {
 }
 
 fn step_files(dir: &Path, k: usize) -> StepFiles {
+    let checkpoint = dir.join(format!("step{k}.bpk"));
     StepFiles {
-        checkpoint: dir.join(format!("step{k}.bpk")),
+        prompt: checkpoint::prompt_path(&checkpoint),
+        checkpoint,
         head: dir.join(format!("step{k}.head.bpk")),
-        prompt: checkpoint::prompt_path(&dir.join(format!("step{k}.bpk"))),
         memory: dir.join(format!("step{k}.memory.json")),
         row: dir.join(format!("row{k}.json")),
     }
@@ -527,13 +527,8 @@ fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
         )?),
         false => None,
     };
-    let prompt = match backbone.prompt_width() {
-        Some(width) if files.prompt.is_file() => Some(checkpoint::load_module(
-            Prompt::new(width, c.train_device).with_dropout(c.training.prompt.dropout()),
-            &files.prompt,
-        )?),
-        _ => None,
-    };
+    let prompt = checkpoint::load_prompt(&files.checkpoint, &backbone, c.train_device)?
+        .map(|p| p.with_dropout(c.training.prompt.dropout()));
     Ok(Encoder {
         backbone,
         head,

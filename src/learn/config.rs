@@ -195,7 +195,8 @@ impl Default for MemoryConfig {
     }
 }
 
-fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+/// For keys whose default is left out of the resolved configuration (and so of fingerprints).
+pub(crate) fn is_default<T: Default + PartialEq>(v: &T) -> bool {
     *v == T::default()
 }
 

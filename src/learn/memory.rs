@@ -128,9 +128,7 @@ impl MemoryBank {
             let from = (0..counts.len())
                 .max_by_key(|&e| (counts[e] as i64 - targets[e] as i64, std::cmp::Reverse(e)))
                 .expect("a full bank holds pairs");
-            let held: Vec<usize> = (0..self.pairs.len())
-                .filter(|&i| self.pairs[i].environment == from)
-                .collect();
+            let held = self.held_by(from);
             let evict = match policy.forget {
                 Forget::Random => held[rng.gen_range(0..held.len())],
                 Forget::Greedy => *held
@@ -224,13 +222,18 @@ impl MemoryBank {
         t.iter().zip(&self.seen).map(|(&t, &s)| t.min(s)).collect()
     }
 
+    /// Bank positions of the pairs environment `e` holds.
+    fn held_by(&self, e: usize) -> Vec<usize> {
+        (0..self.pairs.len())
+            .filter(|&i| self.pairs[i].environment == e)
+            .collect()
+    }
+
     /// Descriptors of every held pair's anchor (plain or augmented), in bank order.
     fn anchor_descriptors(&self, embed: &mut dyn Embed, augmented: bool) -> Vec<Vec<f32>> {
         let mut out = vec![vec![]; self.pairs.len()];
         for e in 0..self.composition().len() {
-            let idx: Vec<usize> = (0..self.pairs.len())
-                .filter(|&i| self.pairs[i].environment == e)
-                .collect();
+            let idx = self.held_by(e);
             if idx.is_empty() {
                 continue;
             }
@@ -249,9 +252,7 @@ impl MemoryBank {
         let augmented = self.anchor_descriptors(embed, true);
         let mut keep = vec![0.0; self.pairs.len()];
         for e in 0..self.composition().len() {
-            let idx: Vec<usize> = (0..self.pairs.len())
-                .filter(|&i| self.pairs[i].environment == e)
-                .collect();
+            let idx = self.held_by(e);
             let stored: Vec<f64> = idx
                 .iter()
                 .map(|&i| self.pairs[i].score.unwrap_or(1.0 / idx.len() as f64))
@@ -269,10 +270,7 @@ impl MemoryBank {
     /// environment without scores stay without).
     fn renormalise(&mut self, keep: &[f64]) {
         for e in 0..self.composition().len() {
-            let total: f64 = (0..self.pairs.len())
-                .filter(|&i| self.pairs[i].environment == e)
-                .map(|i| keep[i])
-                .sum();
+            let total: f64 = self.held_by(e).into_iter().map(|i| keep[i]).sum();
             for (p, &k) in self.pairs.iter_mut().zip(keep) {
                 if p.environment == e && total > 0.0 {
                     p.score = Some(k / total);

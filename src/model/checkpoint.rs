@@ -88,17 +88,24 @@ pub fn prompt_path(checkpoint: &Path) -> PathBuf {
     checkpoint.with_extension("prompt.bpk")
 }
 
+/// The prompt saved beside `checkpoint` for `backbone`, if the cell trained one.
+pub fn load_prompt(
+    checkpoint: &Path,
+    backbone: &Backbone,
+    device: &Device,
+) -> Result<Option<Prompt>> {
+    let file = prompt_path(checkpoint);
+    match backbone.prompt_width() {
+        Some(width) if file.is_file() => Ok(Some(load_module(Prompt::new(width, device), &file)?)),
+        _ => Ok(None),
+    }
+}
+
 /// What describes clouds after a step: the backbone checkpoint, behind the prompt saved beside
 /// it when the cell trained one.
 pub fn load_descriptor(path: &Path, name: &str, device: &Device) -> Result<Encoder> {
     let backbone = load(path, name, device)?;
-    let prompt_file = prompt_path(path);
-    let prompt = match backbone.prompt_width() {
-        Some(width) if prompt_file.is_file() => {
-            Some(load_module(Prompt::new(width, device), &prompt_file)?)
-        }
-        _ => None,
-    };
+    let prompt = load_prompt(path, &backbone, device)?;
     Ok(Encoder {
         backbone,
         head: None,
