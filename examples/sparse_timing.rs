@@ -63,12 +63,24 @@ fn main() {
         (8, 3, MapKind::Same, 64, 64),
         (8, 2, MapKind::Up, 256, 256),
     ];
+    let build = |x: &SparseTensor| {
+        layers
+            .iter()
+            .map(|&(s, k, kind, _, _)| x.context.map(s, k, kind))
+            .collect::<Vec<_>>()
+    };
     let start = Instant::now();
-    let maps: Vec<_> = layers
-        .iter()
-        .map(|&(s, k, kind, _, _)| x.context.map(s, k, kind))
-        .collect();
-    println!("kernel maps (all levels): {:.1} ms", millis(start));
+    let maps = build(&x);
+    let first = millis(start);
+    // Later batches: the first one also pays for the thread pool and fresh pages.
+    let mut later = 0.0;
+    for _ in 0..3 {
+        let again = quantize(&refs, 0.01, &train).unwrap();
+        let start = Instant::now();
+        build(&again);
+        later += millis(start) / 3.0;
+    }
+    println!("kernel maps (all levels): {later:.1} ms ({first:.1} ms for the first batch)");
 
     let (mut forward, mut backward) = (0.0, 0.0);
     for (&(s, k, kind, cin, cout), map) in layers.iter().zip(&maps) {
@@ -111,7 +123,7 @@ fn main() {
             map.out_len,
             map.pairs(),
             map.padded_pairs(),
-            map.buckets.len()
+            map.buckets().len()
         );
         forward += f;
         backward += b;

@@ -6,8 +6,8 @@
 
 use burn::tensor::{Device, Distribution, Tensor};
 use ccl::backend::BackendKind;
+use ccl::model::flex_op::set_fused;
 use ccl::model::netvlad::NetVlad;
-use ccl::model::norm::set_fused;
 use ccl::model::pointnet::{SharedMlp, TNet};
 use ccl::model::pointnetvlad::PointNetVladConfig;
 use std::time::Instant;

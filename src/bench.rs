@@ -36,8 +36,9 @@ pub struct BenchReport {
     /// Clouds of the new environment per second: the rate at which a step gets through its data.
     pub new_clouds_per_s: f64,
     pub peak_rss_mb: f64,
-    /// Whether BatchNorm (+ ReLU) ran as the fused operation (`--unfused` turns it off).
-    pub fused_norm: bool,
+    /// Whether ccl's fused flex operations ran (BatchNorm + ReLU, the sparse convolution;
+    /// `--unfused` turns them off). Files written before the sparse one name it `fused_norm`.
+    pub fused: bool,
 }
 
 /// Peak resident set size of this process (Linux `VmHWM`), in MiB.
@@ -131,7 +132,7 @@ pub fn bench(
         train_clouds_per_s: log.clouds_per_second(),
         new_clouds_per_s: log.current_clouds as f64 / log.seconds,
         peak_rss_mb: peak_rss_mb(),
-        fused_norm: crate::model::norm::fused(),
+        fused: crate::model::flex_op::fused(),
     })
 }
 

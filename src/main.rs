@@ -143,7 +143,8 @@ enum Command {
         /// The method of the timed training step: fine-tuning, incloud, ccl or lifelongpr.
         #[arg(long, default_value = "fine-tuning")]
         variant: String,
-        /// Time Burn's composed BatchNorm and ReLU instead of the fused operation (flex).
+        /// Time Burn's compositions instead of ccl's fused flex operations (BatchNorm + ReLU, the
+        /// sparse convolution).
         #[arg(long)]
         unfused: bool,
         #[arg(long)]
@@ -610,7 +611,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             unfused,
             json,
         } => {
-            ccl::model::norm::set_fused(!unfused);
+            ccl::model::flex_op::set_fused(!unfused);
             let r = ccl::bench::bench(
                 &backbone,
                 BackendKind::resolve(backend)?,

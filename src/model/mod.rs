@@ -7,6 +7,7 @@
 
 pub mod checkpoint;
 pub mod encoder;
+pub mod flex_op;
 pub mod head;
 pub mod logg3d;
 pub mod minkloc3d;

@@ -15,26 +15,13 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Autodiff, Backend, DispatchDevice, Flex};
+use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::nn::BatchNorm;
 use burn::tensor::activation::relu;
-use burn::tensor::{DType, Shape, Tensor};
+use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
-/// Whether [`batch_norm`] may use the fused operation (on by default; `ccl bench --unfused`
-/// turns it off to time Burn's composition in the same build).
-static FUSED: AtomicBool = AtomicBool::new(true);
-
-/// Turns the fused operation on or off for the whole process.
-pub fn set_fused(enabled: bool) {
-    FUSED.store(enabled, Ordering::Relaxed);
-}
-
-/// Whether the fused operation is on.
-pub fn fused() -> bool {
-    FUSED.load(Ordering::Relaxed)
-}
+use super::flex_op::{self, owned};
 
 /// `relu(bn(x))` when `activate`, else `bn(x)`; x is [B, C, …] with C = `bn`'s features.
 pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> Tensor<D> {
@@ -104,14 +91,7 @@ fn fused_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> T
 
 /// Whether the fused operation serves `x`: a non-empty f32 tensor on the flex backend.
 fn fusable<const D: usize>(x: &Tensor<D>) -> bool {
-    D >= 2
-        && fused()
-        && x.shape().num_elements() > 0
-        && x.dtype() == DType::F32
-        && matches!(
-            x.device().as_dispatch().clone().inner(),
-            DispatchDevice::Flex(_)
-        )
+    D >= 2 && flex_op::serves(x)
 }
 
 /// The fused operations. Only flex implements them (and autodiff over flex); [`batch_norm`]
@@ -163,11 +143,7 @@ struct Planes {
 
 impl Planes {
     fn new(tensor: FlexTensor) -> Planes {
-        let data = if tensor.is_contiguous() {
-            tensor
-        } else {
-            tensor.to_contiguous()
-        };
+        let data = flex_op::contiguous(tensor);
         let shape = data.layout().shape().clone();
         Planes {
             outer: shape[0],
@@ -179,12 +155,7 @@ impl Planes {
     }
 
     fn values(&self) -> &[f32] {
-        let (start, end) = self
-            .data
-            .layout()
-            .contiguous_offsets()
-            .expect("made contiguous");
-        &self.data.storage::<f32>()[start..end]
+        flex_op::values(&self.data)
     }
 
     /// Whether the result may be written over the data: nothing else holds it, and it is the
@@ -217,17 +188,7 @@ fn vector(t: &FlexTensor) -> Vec<f32> {
 
 fn flex_vector(values: Vec<f32>) -> FlexTensor {
     let n = values.len();
-    flex_tensor(values, Shape::new([n]))
-}
-
-/// A contiguous tensor owning `values`. (`FlexTensor::empty` and `from_data` copy their bytes
-/// again to enforce an alignment f32 does not need.)
-fn flex_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
-    FlexTensor::new(
-        burn::backend::Bytes::from_elems(values),
-        burn::backend::flex::Layout::contiguous(shape),
-        DType::F32,
-    )
+    owned(values, Shape::new([n]))
 }
 
 const LANES: usize = 16;
@@ -423,7 +384,7 @@ fn result_buffer(planes: Planes) -> FlexTensor {
     if planes.reusable() {
         planes.data
     } else {
-        flex_tensor(planes.values().to_vec(), planes.shape.clone())
+        owned(planes.values().to_vec(), planes.shape.clone())
     }
 }
 
@@ -459,7 +420,7 @@ impl NormOps for Flex {
             })
             .collect();
         let channels = Channel::all(&mean, &variance, &gamma, &beta, epsilon);
-        let mut out = flex_tensor(vec![0.0; planes.shape.num_elements()], planes.shape.clone());
+        let mut out = owned(vec![0.0; planes.shape.num_elements()], planes.shape.clone());
         map_samples(&mut out, Some(&planes), (c, inner), &channels, |x, _, k| {
             k.output(x, activate)
         });

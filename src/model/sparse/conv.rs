@@ -3,8 +3,10 @@
 //! matrix, and index-add the products into the output rows. Burn's autodiff gives the
 //! backward pass (gather ↔ index-add). Offsets with similar pair counts share one padded
 //! batched matmul (a [`Bucket`]): slicing one gathered tensor per offset instead made the
-//! backward allocate a full-size gradient for every offset.
+//! backward allocate a full-size gradient for every offset. On flex the same convolution runs
+//! as one operation ([`super::fused`]).
 
+use super::fused;
 use super::kernel_map::{Bucket, KernelMap, MapKind};
 use super::tensor::SparseTensor;
 use burn::module::{Module, Param};
@@ -13,6 +15,15 @@ use burn::tensor::{Device, IndexingUpdateOp, Tensor};
 
 /// out[o] = Σ_δ in[o + δ] · W_δ over the pairs of `map`; `weight`: [k³, C_in, C_out].
 fn convolve(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2> {
+    if fused::serves(&features) {
+        fused::convolve(features, weight, &map.pairs)
+    } else {
+        composed(features, weight, map)
+    }
+}
+
+/// [`convolve`] from Burn's tensor ops, on any backend.
+pub(crate) fn composed(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2> {
     let [_, cin, cout] = weight.dims();
     let device = features.device();
     let padded = Tensor::cat(vec![features, Tensor::zeros([1, cin], &device)], 0); // [M_in + 1, C_in]
@@ -22,7 +33,7 @@ fn convolve(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2
         rows,
         input,
         output,
-    } in &map.buckets
+    } in map.buckets()
     {
         let n = offsets.dims()[0];
         let gathered = padded

@@ -1,10 +1,15 @@
 //! Kernel maps: for each output row and kernel offset δ, the input row whose coordinate is
-//! the output's + δ. Built on the CPU with a hash lookup per (output, offset), in parallel
-//! over outputs: O(M·k³), never a scan of the dense grid.
+//! the output's + δ. Built on the CPU, in parallel over the k² columns of offsets that differ
+//! in z alone: adding an offset to every output coordinate keeps their keys in order, and a
+//! voxel's neighbours along z are neighbours in key order, so one merge of the two sorted key
+//! lists finds a whole column's pairs: O(M·k²) sequential reads, never a scan of the dense
+//! grid. (A hash lookup per (output, offset) cost about twice as much; the tests keep it as
+//! the reference.)
 
-use super::tensor::{key, CoordSet};
+use super::tensor::{key_shift, CoordSet};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
+use std::sync::{Arc, OnceLock};
 
 /// Which coordinate sets a map connects.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -34,6 +39,41 @@ pub fn offsets(kernel: usize, stride: i32) -> Vec<[i32; 3]> {
     out
 }
 
+/// The pairs (input row, output row) of a column of offsets that differ in z alone, `zs`
+/// (ascending, multiples of the stride): input key = output key + `shift` + z. One merge
+/// serves the whole column, since a voxel's neighbours along z lie next to each other in key
+/// order. Pairs come in the order of the output keys.
+fn merge_column(
+    input: &[(u64, u32)],
+    output: &[(u64, u32)],
+    shift: i64,
+    zs: &[i32],
+) -> Vec<(Vec<i64>, Vec<i64>)> {
+    let mut pairs = vec![(vec![], vec![]); zs.len()];
+    let (low, high) = (zs[0] as i64, zs[zs.len() - 1] as i64);
+    let mut at = 0;
+    for &(k, row) in output {
+        let base = k.wrapping_add_signed(shift);
+        let first = base.wrapping_add_signed(low);
+        while at < input.len() && input[at].0 < first {
+            at += 1;
+        }
+        if at == input.len() {
+            break;
+        }
+        for &(found, hit) in input[at..]
+            .iter()
+            .take_while(|(found, _)| found.wrapping_sub(base) as i64 <= high)
+        {
+            if let Ok(z) = zs.binary_search(&((found.wrapping_sub(base) as i64) as i32)) {
+                pairs[z].0.push(hit as i64);
+                pairs[z].1.push(row as i64);
+            }
+        }
+    }
+    pairs
+}
+
 /// Offsets whose pair counts are close, padded to a common length so that one batched
 /// matmul serves them all.
 pub struct Bucket {
@@ -47,15 +87,40 @@ pub struct Bucket {
     pub output: Tensor<1, Int>,
 }
 
+/// Every offset's pairs on the host, as the fused flex convolution reads them.
+#[derive(Debug)]
+pub struct Pairs {
+    pub in_len: usize,
+    pub out_len: usize,
+    /// (input rows, output rows) per offset, aligned. Within one offset no input row and no
+    /// output row repeats: a voxel's neighbour at offset δ is one voxel (checked when built).
+    pub offsets: Vec<(Vec<i64>, Vec<i64>)>,
+}
+
+/// Whether every row of every offset's `side` lies below `len` and appears once.
+fn one_to_one(offsets: &[(Vec<i64>, Vec<i64>)], side: usize, len: usize) -> bool {
+    let mut seen = vec![usize::MAX; len];
+    offsets.iter().enumerate().all(|(k, pair)| {
+        let rows = if side == 0 { &pair.0 } else { &pair.1 };
+        rows.iter().all(|&r| {
+            let fresh = (r as usize) < len && seen[r as usize] != k;
+            if fresh {
+                seen[r as usize] = k;
+            }
+            fresh
+        })
+    })
+}
+
 /// The pairs (input row, output row) of every kernel offset δ, input coordinate = output
 /// coordinate + δ, grouped into [`Bucket`]s.
 pub struct KernelMap {
     pub kernel: usize,
     pub in_len: usize,
     pub out_len: usize,
-    pub buckets: Vec<Bucket>,
-    /// (input rows, output rows) per offset, for the transpose.
-    host: Vec<(Vec<i64>, Vec<i64>)>,
+    pub pairs: Arc<Pairs>,
+    device: Device,
+    buckets: OnceLock<Vec<Bucket>>,
 }
 
 /// An offset joins the open bucket while its pair count is at least this share of the
@@ -66,21 +131,14 @@ impl KernelMap {
     /// The map from `input` to `output` coordinates for a kernel of size `kernel` at the
     /// input's stride.
     pub fn build(input: &CoordSet, output: &CoordSet, kernel: usize, device: &Device) -> KernelMap {
-        let host = offsets(kernel, input.stride)
-            .into_par_iter()
-            .map(|d| {
-                let (mut i, mut o) = (vec![], vec![]);
-                for (row, c) in output.coords.iter().enumerate() {
-                    if let Some(&hit) =
-                        input
-                            .index
-                            .get(&key([c[0], c[1] + d[0], c[2] + d[1], c[3] + d[2]]))
-                    {
-                        i.push(hit as i64);
-                        o.push(row as i64);
-                    }
-                }
-                (i, o)
+        // Offsets are x-major: each run of `kernel` shares (x, y) and steps through z.
+        let all = offsets(kernel, input.stride);
+        let zs: Vec<i32> = all[..kernel].iter().map(|d| d[2]).collect();
+        let host = all
+            .par_chunks(kernel)
+            .flat_map_iter(|column| {
+                let shift = key_shift([column[0][0], column[0][1], 0]);
+                merge_column(&input.sorted, &output.sorted, shift, &zs)
             })
             .collect();
         KernelMap::from_pairs(kernel, input.len(), output.len(), host, device)
@@ -93,10 +151,36 @@ impl KernelMap {
         host: Vec<(Vec<i64>, Vec<i64>)>,
         device: &Device,
     ) -> KernelMap {
+        assert!(
+            one_to_one(&host, 0, in_len) && one_to_one(&host, 1, out_len),
+            "a kernel map repeats a row within one offset"
+        );
+        KernelMap {
+            kernel,
+            in_len,
+            out_len,
+            device: device.clone(),
+            buckets: OnceLock::new(),
+            pairs: Arc::new(Pairs {
+                in_len,
+                out_len,
+                offsets: host,
+            }),
+        }
+    }
+
+    /// The buckets, built on first use (the fused flex convolution reads [`Pairs`] instead).
+    pub fn buckets(&self) -> &[Bucket] {
+        self.buckets.get_or_init(|| self.build_buckets())
+    }
+
+    fn build_buckets(&self) -> Vec<Bucket> {
+        let (host, in_len, out_len) = (&self.pairs.offsets, self.in_len, self.out_len);
         let mut order: Vec<usize> = (0..host.len()).filter(|&k| !host[k].0.is_empty()).collect();
         order.sort_by_key(|&k| std::cmp::Reverse(host[k].0.len()));
         let ints = |v: Vec<i64>| {
-            Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), device)
+            let n = v.len();
+            Tensor::<1, Int>::from_data(TensorData::new(v, [n]), &self.device)
         };
         let mut buckets = vec![];
         let mut rest = order.as_slice();
@@ -131,47 +215,110 @@ impl KernelMap {
             });
             rest = tail;
         }
-        KernelMap {
-            kernel,
-            in_len,
-            out_len,
-            buckets,
-            host,
-        }
+        buckets
     }
 
     /// The same pairs with inputs and outputs swapped (for the transposed convolution).
     pub fn transposed(&self) -> KernelMap {
-        let device = match self.buckets.first() {
-            Some(b) => b.input.device(),
-            None => {
-                return KernelMap::from_pairs(
-                    self.kernel,
-                    self.out_len,
-                    self.in_len,
-                    vec![],
-                    &Device::default(),
-                )
-            }
-        };
         let host = self
-            .host
+            .pairs
+            .offsets
             .iter()
             .map(|(i, o)| (o.clone(), i.clone()))
             .collect();
-        KernelMap::from_pairs(self.kernel, self.out_len, self.in_len, host, &device)
+        KernelMap::from_pairs(self.kernel, self.out_len, self.in_len, host, &self.device)
     }
 
     /// Number of (input, output, offset) pairs.
     pub fn pairs(&self) -> usize {
-        self.host.iter().map(|(i, _)| i.len()).sum()
+        self.pairs.offsets.iter().map(|(i, _)| i.len()).sum()
     }
 
     /// Rows the buckets hold, padding included.
     pub fn padded_pairs(&self) -> usize {
-        self.buckets
+        self.buckets()
             .iter()
             .map(|b| b.rows * b.offsets.dims()[0])
             .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::sparse::tensor::{key, Coord};
+    use rand::{Rng, SeedableRng};
+    use std::collections::{HashMap, HashSet};
+
+    /// Random voxels of two clouds, negative coordinates included, at multiples of `stride`.
+    fn coord_set(stride: i32, seed: u64) -> CoordSet {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut seen = HashSet::new();
+        let coords: Vec<Coord> = (0..3000)
+            .map(|_| {
+                let b = r.gen_range(0..2);
+                let mut axis = || r.gen_range(-12..12) * stride;
+                [b, axis(), axis(), axis()]
+            })
+            .filter(|c| seen.insert(*c))
+            .collect();
+        CoordSet::new(stride, coords)
+    }
+
+    /// The pairs by a hash lookup per (output, offset), as a set per offset.
+    fn looked_up(input: &CoordSet, output: &CoordSet, kernel: usize) -> Vec<HashSet<(i64, i64)>> {
+        let index: HashMap<u64, usize> = input
+            .coords
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| (key(c), i))
+            .collect();
+        offsets(kernel, input.stride)
+            .into_iter()
+            .map(|d| {
+                output
+                    .coords
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(o, c)| {
+                        let k = key([c[0], c[1] + d[0], c[2] + d[1], c[3] + d[2]]);
+                        index.get(&k).map(|&i| (i as i64, o as i64))
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn merged_maps_equal_a_lookup_per_output_and_offset() {
+        for (stride, kernel, down) in [
+            (1, 3, false),
+            (2, 2, false),
+            (4, 5, false),
+            (1, 2, true),
+            (2, 3, true),
+        ] {
+            let input = coord_set(stride, stride as u64 + kernel as u64);
+            let output = if down {
+                input.downsample()
+            } else {
+                coord_set(stride, 7)
+            };
+            let map = KernelMap::build(&input, &output, kernel, &burn::tensor::Device::flex());
+            let expected = looked_up(&input, &output, kernel);
+            assert!(expected.iter().map(HashSet::len).sum::<usize>() > 1000);
+            for (k, ((i, o), want)) in map.pairs.offsets.iter().zip(&expected).enumerate() {
+                let got: HashSet<(i64, i64)> = i.iter().copied().zip(o.iter().copied()).collect();
+                assert_eq!(got.len(), i.len(), "offset {k}: a repeated pair");
+                assert_eq!(&got, want, "stride {stride}, kernel {kernel}, offset {k}");
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "repeats a row")]
+    fn a_map_that_repeats_a_row_within_an_offset_is_refused() {
+        let pairs = vec![(vec![0, 0], vec![0, 1])];
+        KernelMap::from_pairs(2, 2, 2, pairs, &burn::tensor::Device::flex());
     }
 }

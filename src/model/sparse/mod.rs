@@ -3,6 +3,7 @@
 
 pub mod block;
 pub mod conv;
+pub mod fused;
 pub mod kernel_map;
 pub mod pool;
 pub mod tensor;

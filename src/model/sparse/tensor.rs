@@ -7,6 +7,7 @@
 use super::kernel_map::{KernelMap, MapKind};
 use crate::error::{Error, Result};
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use rayon::prelude::*;
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::{Arc, Mutex};
@@ -43,30 +44,39 @@ impl Hasher for KeyHasher {
 
 pub type FxHashMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
 
-/// Packs a coordinate into one hash key.
+/// Packs a coordinate into one key, 16 bits per axis: adding an offset to the coordinate adds
+/// [`key_shift`] of it to the key, and keys order coordinates lexicographically.
 pub fn key(c: Coord) -> u64 {
     let axis = |v: i32| (v + 32_768) as u64 & 0xFFFF;
     ((c[0] as u64) << 48) | (axis(c[1]) << 32) | (axis(c[2]) << 16) | axis(c[3])
 }
 
-/// The coordinate set at one tensor stride, with its hash index.
+/// What adding `d` to a coordinate adds to its key (exact while every axis stays within
+/// ±[`MAX_VOXEL`] plus a kernel's reach, far inside the 16 bits).
+pub fn key_shift(d: [i32; 3]) -> i64 {
+    ((d[0] as i64) << 32) + ((d[1] as i64) << 16) + d[2] as i64
+}
+
+/// The coordinate set at one tensor stride, with its keys in ascending order.
 pub struct CoordSet {
     pub stride: i32,
     pub coords: Vec<Coord>,
-    pub index: FxHashMap<u64, u32>,
+    /// (key, row) of every coordinate, ascending by key: kernel maps merge-join these.
+    pub sorted: Vec<(u64, u32)>,
 }
 
 impl CoordSet {
     pub fn new(stride: i32, coords: Vec<Coord>) -> CoordSet {
-        let index = coords
+        let mut sorted: Vec<(u64, u32)> = coords
             .iter()
             .enumerate()
             .map(|(i, &c)| (key(c), i as u32))
             .collect();
+        sorted.par_sort_unstable();
         CoordSet {
             stride,
             coords,
-            index,
+            sorted,
         }
     }
 

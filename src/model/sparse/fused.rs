@@ -1,0 +1,446 @@
+//! The sparse convolution as one flex operation, forward and backward.
+//!
+//! Composed from Burn's ops ([`super::conv`]), a convolution gathers every pair's input row
+//! into one large tensor, multiplies, and index-adds the products into a copy of the output,
+//! once per bucket of offsets; its backward allocates and sums a gradient the size of the
+//! whole gather per bucket. Allocating, zeroing and copying those buffers took about a third
+//! of a MinkLoc3D training step. Here the pairs of one offset are cut into blocks that stay in
+//! cache: each block gathers its rows, multiplies them by the offset's weight matrix and adds
+//! the products straight into the output rows. Within one offset no output row repeats, so
+//! the blocks of an offset run in parallel without locks; offsets follow one another. The
+//! backward runs the same loop with the roles of input and output swapped (input gradient)
+//! and sums gathered-input × gathered-gradient products per offset (weight gradient). Other
+//! backends and dtypes take the composition; both give the same numbers (tests below and the
+//! dense-convolution oracle in `tests/sparse.rs`).
+
+use super::kernel_map::Pairs;
+use crate::model::flex_op::{self, contiguous, dims, owned, values};
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Autodiff, Backend, Flex};
+use burn::tensor::{Shape, Tensor};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Pairs per block: a block's gathered rows and products stay in the L2 cache.
+const BLOCK: usize = 256;
+
+/// Whether the fused convolution serves these features (f32 on flex, and the switch on).
+pub fn serves(features: &Tensor<2>) -> bool {
+    flex_op::serves(features)
+}
+
+/// out[o] = Σ_δ features[o + δ] · weight[δ] over `pairs`; `weight`: [k³, C_in, C_out].
+pub fn convolve(features: Tensor<2>, weight: Tensor<3>, pairs: &Arc<Pairs>) -> Tensor<2> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as SparseConvOps>::sparse_convolve(
+        features.into_dispatch(),
+        weight.into_dispatch(),
+        pairs.clone(),
+    ))
+}
+
+/// The fused convolution. Only flex implements it (and autodiff over flex); other backends
+/// take the composition in [`super::conv`].
+#[backend_extension(Flex, Autodiff)]
+pub trait SparseConvOps: Backend {
+    /// Output rows [M_out, C_out] from features [M_in, C_in] and weight [k³, C_in, C_out].
+    fn sparse_convolve(
+        features: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        pairs: Arc<Pairs>,
+    ) -> FloatTensor<Self>;
+
+    /// The gradient of the features, [M_in, C_in], from the output's `grad`.
+    fn sparse_convolve_features_grad(
+        weight: FloatTensor<Self>,
+        pairs: Arc<Pairs>,
+        grad: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
+    /// The gradient of the weight, [k³, C_in, C_out], from the output's `grad`.
+    fn sparse_convolve_weight_grad(
+        features: FloatTensor<Self>,
+        pairs: Arc<Pairs>,
+        grad: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+}
+
+/// A matrix in memory: element (r, c) at `data[r · rows + c · columns]`.
+#[derive(Clone, Copy)]
+struct Matrix<'a> {
+    data: &'a [f32],
+    rows: isize,
+    columns: isize,
+}
+
+/// Rows of a buffer that parallel blocks write, each block rows no other block touches.
+#[derive(Clone, Copy)]
+struct SharedRows(*mut f32);
+
+// SAFETY: blocks write disjoint rows (see `add_products`).
+unsafe impl Send for SharedRows {}
+unsafe impl Sync for SharedRows {}
+
+impl SharedRows {
+    /// Row `r` of `width` values.
+    ///
+    /// # Safety
+    /// The row lies inside the buffer and no one else reads or writes it meanwhile.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn row(&self, r: usize, width: usize) -> &mut [f32] {
+        std::slice::from_raw_parts_mut(self.0.add(r * width), width)
+    }
+}
+
+/// Gathers `rows` of `src` ([_, width], row-major) into `buffer`.
+fn gather(src: &[f32], width: usize, rows: &[i64], buffer: &mut Vec<f32>) {
+    buffer.clear();
+    for &r in rows {
+        let start = r as usize * width;
+        buffer.extend_from_slice(&src[start..start + width]);
+    }
+}
+
+impl<'a> Matrix<'a> {
+    /// `data` as a row-major matrix of `width` columns.
+    fn row_major(data: &'a [f32], width: usize) -> Matrix<'a> {
+        Matrix {
+            data,
+            rows: width as isize,
+            columns: 1,
+        }
+    }
+
+    /// The same elements read as the transpose.
+    fn t(self) -> Matrix<'a> {
+        Matrix {
+            rows: self.columns,
+            columns: self.rows,
+            ..self
+        }
+    }
+
+    /// Whether a [rows, columns] matrix read this way stays inside `data`.
+    fn holds(&self, rows: usize, columns: usize) -> bool {
+        rows == 0
+            || columns == 0
+            || ((rows - 1) as isize * self.rows + (columns - 1) as isize * self.columns)
+                < self.data.len() as isize
+    }
+}
+
+/// c = a · b, or c += a · b when `accumulate`; a: [m, k], b: [k, n], c: [m, n] row-major.
+fn gemm(a: Matrix, b: Matrix, c: &mut [f32], (m, k, n): (usize, usize, usize), accumulate: bool) {
+    assert!(a.holds(m, k) && b.holds(k, n) && c.len() >= m * n);
+    // SAFETY: the asserts bound every element the three strided matrices address.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.data.as_ptr(),
+            a.rows,
+            a.columns,
+            b.data.as_ptr(),
+            b.rows,
+            b.columns,
+            if accumulate { 1.0 } else { 0.0 },
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// dst[to[j]] += src[from[j]] · matrix for every j, `matrix`: [src width, dst width]. Rows of
+/// `to` must be distinct: blocks of pairs run in parallel and write their rows unguarded.
+fn add_products(
+    (src, src_width): (&[f32], usize),
+    (dst, dst_width): (&mut [f32], usize),
+    (from, to): (&[i64], &[i64]),
+    matrix: Matrix,
+) {
+    assert_eq!(from.len(), to.len());
+    assert!(to
+        .iter()
+        .all(|&r| (r as usize + 1) * dst_width <= dst.len()));
+    let rows = SharedRows(dst.as_mut_ptr());
+    from.par_chunks(BLOCK)
+        .zip(to.par_chunks(BLOCK))
+        .for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(gathered, products), (from, to)| {
+                gather(src, src_width, from, gathered);
+                products.resize(from.len() * dst_width, 0.0);
+                let a = Matrix::row_major(gathered, src_width);
+                gemm(
+                    a,
+                    matrix,
+                    products,
+                    (from.len(), src_width, dst_width),
+                    false,
+                );
+                for (&r, p) in to.iter().zip(products.chunks_exact(dst_width)) {
+                    // SAFETY: `r` is in bounds (asserted above) and no other block of this call
+                    // holds it: the rows of `to` are distinct (`Pairs` checks it when built).
+                    let row = unsafe { rows.row(r as usize, dst_width) };
+                    row.iter_mut().zip(p).for_each(|(d, &v)| *d += v);
+                }
+            },
+        );
+}
+
+/// The weight of offset `k` as [C_in, C_out], or as its transpose [C_out, C_in].
+fn offset_matrix(
+    weight: &[f32],
+    k: usize,
+    (cin, cout): (usize, usize),
+    transposed: bool,
+) -> Matrix<'_> {
+    let matrix = Matrix::row_major(&weight[k * cin * cout..(k + 1) * cin * cout], cout);
+    if transposed {
+        matrix.t()
+    } else {
+        matrix
+    }
+}
+
+impl SparseConvOps for Flex {
+    fn sparse_convolve(features: FlexTensor, weight: FlexTensor, pairs: Arc<Pairs>) -> FlexTensor {
+        let (x, w) = (contiguous(features), contiguous(weight));
+        let [_, cin, cout] = dims(&w)[..] else {
+            unreachable!("a convolution weight is [k³, C_in, C_out]")
+        };
+        let mut out = vec![0.0; pairs.out_len * cout];
+        for (k, (input, output)) in pairs.offsets.iter().enumerate() {
+            let matrix = offset_matrix(values(&w), k, (cin, cout), false);
+            add_products((values(&x), cin), (&mut out, cout), (input, output), matrix);
+        }
+        owned(out, Shape::new([pairs.out_len, cout]))
+    }
+
+    fn sparse_convolve_features_grad(
+        weight: FlexTensor,
+        pairs: Arc<Pairs>,
+        grad: FlexTensor,
+    ) -> FlexTensor {
+        let (w, g) = (contiguous(weight), contiguous(grad));
+        let [_, cin, cout] = dims(&w)[..] else {
+            unreachable!("a convolution weight is [k³, C_in, C_out]")
+        };
+        let mut features_grad = vec![0.0; pairs.in_len * cin];
+        for (k, (input, output)) in pairs.offsets.iter().enumerate() {
+            let matrix = offset_matrix(values(&w), k, (cin, cout), true);
+            add_products(
+                (values(&g), cout),
+                (&mut features_grad, cin),
+                (output, input),
+                matrix,
+            );
+        }
+        owned(features_grad, Shape::new([pairs.in_len, cin]))
+    }
+
+    fn sparse_convolve_weight_grad(
+        features: FlexTensor,
+        pairs: Arc<Pairs>,
+        grad: FlexTensor,
+    ) -> FlexTensor {
+        let (x, g) = (contiguous(features), contiguous(grad));
+        let (cin, cout) = (dims(&x)[1], dims(&g)[1]);
+        let (xs, gs) = (values(&x), values(&g));
+        let mut weight_grad = vec![0.0; pairs.offsets.len() * cin * cout];
+        weight_grad
+            .par_chunks_mut(cin * cout)
+            .zip(&pairs.offsets)
+            .for_each(|(w_grad, (input, output))| {
+                let (mut gathered, mut gathered_grad) = (Vec::new(), Vec::new());
+                for (input, output) in input.chunks(4 * BLOCK).zip(output.chunks(4 * BLOCK)) {
+                    gather(xs, cin, input, &mut gathered);
+                    gather(gs, cout, output, &mut gathered_grad);
+                    // w_grad += gatheredᵀ · gathered_grad: [C_in, n] · [n, C_out].
+                    let a = Matrix::row_major(&gathered, cin).t();
+                    let b = Matrix::row_major(&gathered_grad, cout);
+                    gemm(a, b, w_grad, (cin, input.len(), cout), true);
+                }
+            });
+        owned(weight_grad, Shape::new([pairs.offsets.len(), cin, cout]))
+    }
+}
+
+#[derive(Debug)]
+struct SparseConvBackward;
+
+impl<B: SparseConvOps> Backward<B, 2> for SparseConvBackward {
+    /// Features, weight, pairs.
+    type State = (FloatTensor<B>, FloatTensor<B>, Arc<Pairs>);
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_features, node_weight] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (features, weight, pairs) = ops.state;
+        if let Some(node) = node_weight {
+            let value = B::sparse_convolve_weight_grad(features, pairs.clone(), grad.clone());
+            grads.register::<B>(node.id, value);
+        }
+        if let Some(node) = node_features {
+            let value = B::sparse_convolve_features_grad(weight, pairs, grad);
+            grads.register::<B>(node.id, value);
+        }
+    }
+}
+
+impl<B: SparseConvOps, C: CheckpointStrategy> SparseConvOps for Autodiff<B, C> {
+    fn sparse_convolve(
+        features: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        pairs: Arc<Pairs>,
+    ) -> FloatTensor<Self> {
+        let (pf, pw) = (features.primitive().clone(), weight.primitive().clone());
+        let out = B::sparse_convolve(pf.clone(), pw.clone(), pairs.clone());
+        match SparseConvBackward
+            .prepare::<C>([features.node(), weight.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish((pf, pw, pairs), out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+
+    fn sparse_convolve_features_grad(
+        _weight: FloatTensor<Self>,
+        _pairs: Arc<Pairs>,
+        _grad: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        unreachable!("the backward of the fused sparse convolution is not differentiated again")
+    }
+
+    fn sparse_convolve_weight_grad(
+        _features: FloatTensor<Self>,
+        _pairs: Arc<Pairs>,
+        _grad: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        unreachable!("the backward of the fused sparse convolution is not differentiated again")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::sparse::conv::composed;
+    use crate::model::sparse::kernel_map::MapKind;
+    use crate::model::sparse::{from_coords, Coord};
+    use burn::tensor::Device;
+    use rand::{Rng, SeedableRng};
+
+    /// Two clouds of random voxels in a 24³ grid: some 8,000 voxels, so an offset's pairs
+    /// fill several blocks.
+    fn coords(seed: u64) -> Vec<Coord> {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut out = vec![];
+        for b in 0..2 {
+            for x in 0..24 {
+                for y in 0..24 {
+                    for z in 0..24 {
+                        if r.gen_bool(0.3) {
+                            out.push([b, x, y, z]);
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// A tensor of uniform values in [−1, 1) drawn from `seed`.
+    fn random<const D: usize>(shape: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let n = shape.iter().product();
+        let values: Vec<f32> = (0..n).map(|_| r.gen_range(-1.0..1.0)).collect();
+        Tensor::from_data(burn::tensor::TensorData::new(values, shape), device)
+    }
+
+    fn vector<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// Output, feature gradient and weight gradient of Σ conv(x, w) · r through the map of
+    /// (`kernel`, `kind`), by the fused operation or the composition.
+    fn run(kernel: usize, kind: MapKind, fuse: bool) -> [Vec<f32>; 3] {
+        let train = Device::flex().autodiff();
+        let (cin, cout) = (5, 7);
+        let coords = coords(kernel as u64);
+        let probe = from_coords(coords.clone(), 2, Tensor::zeros([coords.len(), 1], &train));
+        let (map, rows) = match kind {
+            MapKind::Up => {
+                let map = probe.context.map(2, kernel, MapKind::Up);
+                let rows = probe.context.level(2).len();
+                (map, rows)
+            }
+            _ => (probe.context.map(1, kernel, kind), coords.len()),
+        };
+        let x = random([rows, cin], 1, &train).require_grad();
+        let w = random([kernel.pow(3), cin, cout], 2, &train).require_grad();
+        let out = if fuse {
+            convolve(x.clone(), w.clone(), &map.pairs)
+        } else {
+            composed(x.clone(), w.clone(), &map)
+        };
+        let r = random(out.dims(), 3, &train);
+        let grads = (out.clone() * r).sum().backward();
+        [
+            vector(out.inner()),
+            vector(x.grad(&grads).unwrap()),
+            vector(w.grad(&grads).unwrap()),
+        ]
+    }
+
+    #[test]
+    fn fused_convolution_equals_the_composition_forward_and_backward() {
+        for (kernel, kind) in [
+            (3, MapKind::Same),
+            (2, MapKind::Same),
+            (2, MapKind::Down),
+            (3, MapKind::Down),
+            (2, MapKind::Up),
+        ] {
+            let fused = run(kernel, kind, true);
+            let composed = run(kernel, kind, false);
+            // Output rows enough for several blocks per offset.
+            assert!(
+                fused[0].len() / 7 > 8 * BLOCK,
+                "{kind:?} k={kernel}: too small"
+            );
+            for (name, (a, b)) in ["output", "features grad", "weight grad"]
+                .iter()
+                .zip(fused.iter().zip(&composed))
+            {
+                assert_eq!(a.len(), b.len(), "{kind:?} k={kernel} {name}");
+                for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+                        "{kind:?} k={kernel} {name}[{i}]: fused {x}, composed {y}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn only_f32_flex_features_take_the_fused_convolution() {
+        assert!(serves(&Tensor::<2>::zeros([3, 2], &Device::flex())));
+        assert!(serves(&Tensor::<2>::zeros(
+            [3, 2],
+            &Device::flex().autodiff()
+        )));
+        #[allow(deprecated)]
+        let ndarray = Device::ndarray();
+        assert!(!serves(&Tensor::<2>::zeros([3, 2], &ndarray)));
+    }
+}
