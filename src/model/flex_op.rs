@@ -1,6 +1,8 @@
-//! What ccl's own flex operations share ([`super::norm`]'s fused BatchNorm and
-//! [`super::sparse::fused`]'s sparse convolution): the switch that sends them back to Burn's
-//! composition, the test of whether a tensor may take them, and raw f32 buffers.
+//! What ccl's own flex operations share ([`super::norm`]'s fused BatchNorm,
+//! [`super::pointwise`]'s 1×1 convolution and [`super::sparse::fused`]'s sparse convolution):
+//! the switch that sends them back to Burn's composition, the test of whether a tensor may
+//! take them, raw f32 buffers, and a strided GEMM (`matrixmultiply`, whose kernel is chosen at
+//! run time: AVX-512 where the CPU has it, which flex's own matmul does not use by default).
 
 use burn::backend::flex::{FlexTensor, Layout};
 use burn::backend::{Bytes, DispatchDevice};
@@ -64,4 +66,70 @@ pub fn values(tensor: &FlexTensor) -> &[f32] {
 /// The dimensions of a tensor.
 pub fn dims(tensor: &FlexTensor) -> Vec<usize> {
     tensor.layout().shape().iter().copied().collect()
+}
+
+/// A matrix in memory: element (r, c) at `data[r · rows + c · columns]`.
+#[derive(Clone, Copy)]
+pub struct Matrix<'a> {
+    pub data: &'a [f32],
+    pub rows: isize,
+    pub columns: isize,
+}
+
+impl<'a> Matrix<'a> {
+    /// `data` as a row-major matrix of `width` columns.
+    pub fn row_major(data: &'a [f32], width: usize) -> Matrix<'a> {
+        Matrix {
+            data,
+            rows: width as isize,
+            columns: 1,
+        }
+    }
+
+    /// The same elements read as the transpose.
+    pub fn t(self) -> Matrix<'a> {
+        Matrix {
+            rows: self.columns,
+            columns: self.rows,
+            ..self
+        }
+    }
+
+    /// Whether a [rows, columns] matrix read this way stays inside `data`.
+    pub fn holds(&self, rows: usize, columns: usize) -> bool {
+        rows == 0
+            || columns == 0
+            || ((rows - 1) as isize * self.rows + (columns - 1) as isize * self.columns)
+                < self.data.len() as isize
+    }
+}
+
+/// c = a · b, or c += a · b when `accumulate`; a: [m, k], b: [k, n], c: [m, n] row-major.
+pub fn gemm(
+    a: Matrix,
+    b: Matrix,
+    c: &mut [f32],
+    (m, k, n): (usize, usize, usize),
+    accumulate: bool,
+) {
+    assert!(a.holds(m, k) && b.holds(k, n) && c.len() >= m * n);
+    // SAFETY: the asserts bound every element the three strided matrices address.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.data.as_ptr(),
+            a.rows,
+            a.columns,
+            b.data.as_ptr(),
+            b.rows,
+            b.columns,
+            if accumulate { 1.0 } else { 0.0 },
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
 }

@@ -15,6 +15,7 @@ pub mod netvlad;
 pub mod norm;
 pub mod pointnet;
 pub mod pointnetvlad;
+pub mod pointwise;
 pub mod prompt;
 pub mod sparse;
 pub mod summary;

@@ -284,7 +284,7 @@ impl Channel {
 }
 
 /// Per-channel Σ f(x, g, channel) over every sample of `x` and the same sample of `g`,
-/// accumulated in f64 across rows and threads.
+/// accumulated in f64 across rows and parts (a few per thread).
 fn channel_sums(
     x: &Planes,
     g: &Planes,
@@ -323,14 +323,14 @@ fn channel_sums(
             }
             (a, b)
         })
-        .reduce(
-            || (vec![0.0; c], vec![0.0; c]),
-            |(mut a, mut b), (x, y)| {
-                a.iter_mut().zip(x).for_each(|(a, x)| *a += x);
-                b.iter_mut().zip(y).for_each(|(b, y)| *b += y);
-                (a, b)
-            },
-        )
+        .collect::<Vec<_>>()
+        .into_iter()
+        // Summed in part order, so the result does not depend on how threads split the work.
+        .fold((vec![0.0; c], vec![0.0; c]), |(mut a, mut b), (x, y)| {
+            a.iter_mut().zip(x).for_each(|(a, x)| *a += x);
+            b.iter_mut().zip(y).for_each(|(b, y)| *b += y);
+            (a, b)
+        })
 }
 
 /// Sets every value t of `target` ([outer, c, inner]) to f(x, t, channel), x being the same

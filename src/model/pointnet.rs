@@ -6,6 +6,7 @@
 //! an order of magnitude slower on the CPU backends.
 
 use super::norm::batch_norm;
+use super::pointwise::pointwise;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
@@ -32,8 +33,7 @@ impl PointwiseConv {
     }
 
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let [o, _] = self.weight.dims();
-        self.weight.val().unsqueeze_dim::<3>(0).matmul(x) + self.bias.val().reshape([1, o, 1])
+        pointwise(x, self.weight.val(), self.bias.val())
     }
 }
 

@@ -14,7 +14,7 @@
 //! dense-convolution oracle in `tests/sparse.rs`).
 
 use super::kernel_map::Pairs;
-use crate::model::flex_op::{self, contiguous, dims, owned, values};
+use crate::model::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -69,14 +69,6 @@ pub trait SparseConvOps: Backend {
     ) -> FloatTensor<Self>;
 }
 
-/// A matrix in memory: element (r, c) at `data[r · rows + c · columns]`.
-#[derive(Clone, Copy)]
-struct Matrix<'a> {
-    data: &'a [f32],
-    rows: isize,
-    columns: isize,
-}
-
 /// Rows of a buffer that parallel blocks write, each block rows no other block touches.
 #[derive(Clone, Copy)]
 struct SharedRows(*mut f32);
@@ -102,58 +94,6 @@ fn gather(src: &[f32], width: usize, rows: &[i64], buffer: &mut Vec<f32>) {
     for &r in rows {
         let start = r as usize * width;
         buffer.extend_from_slice(&src[start..start + width]);
-    }
-}
-
-impl<'a> Matrix<'a> {
-    /// `data` as a row-major matrix of `width` columns.
-    fn row_major(data: &'a [f32], width: usize) -> Matrix<'a> {
-        Matrix {
-            data,
-            rows: width as isize,
-            columns: 1,
-        }
-    }
-
-    /// The same elements read as the transpose.
-    fn t(self) -> Matrix<'a> {
-        Matrix {
-            rows: self.columns,
-            columns: self.rows,
-            ..self
-        }
-    }
-
-    /// Whether a [rows, columns] matrix read this way stays inside `data`.
-    fn holds(&self, rows: usize, columns: usize) -> bool {
-        rows == 0
-            || columns == 0
-            || ((rows - 1) as isize * self.rows + (columns - 1) as isize * self.columns)
-                < self.data.len() as isize
-    }
-}
-
-/// c = a · b, or c += a · b when `accumulate`; a: [m, k], b: [k, n], c: [m, n] row-major.
-fn gemm(a: Matrix, b: Matrix, c: &mut [f32], (m, k, n): (usize, usize, usize), accumulate: bool) {
-    assert!(a.holds(m, k) && b.holds(k, n) && c.len() >= m * n);
-    // SAFETY: the asserts bound every element the three strided matrices address.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.data.as_ptr(),
-            a.rows,
-            a.columns,
-            b.data.as_ptr(),
-            b.rows,
-            b.columns,
-            if accumulate { 1.0 } else { 0.0 },
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
     }
 }
 

@@ -1,0 +1,272 @@
+//! The 1×1 convolution of PointNet-style backbones, [B, C_in, N] → [B, C_out, N], as one flex
+//! operation, forward and backward.
+//!
+//! Composed from Burn's ops it is a broadcast matmul of the weight with every cloud and an
+//! added bias: flex's matmul runs its AVX2 kernels (53 GFLOP/s on these 2 cores for
+//! PointNetVLAD's widest layer, where PyTorch reaches about 137) into a freshly zeroed and
+//! copied output, and the bias is one more pass. Here each cloud's output starts as its bias
+//! and takes the product in place, through `matrixmultiply` (AVX-512 where the CPU has it:
+//! 118 GFLOP/s on the same layer); the backward runs the transposed products per cloud and
+//! sums the weight and bias gradients in cloud order, so the result does not depend on how
+//! threads split the work. Other backends and dtypes take the composition; both give the same
+//! numbers (tests below).
+
+use super::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Autodiff, Backend, Flex};
+use burn::tensor::{Shape, Tensor};
+use rayon::prelude::*;
+
+/// weight · x + bias for every point of every cloud: x [B, C_in, N], weight [C_out, C_in],
+/// bias [C_out] → [B, C_out, N].
+pub fn pointwise(x: Tensor<3>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<3> {
+    if flex_op::serves(&x) {
+        Tensor::from_dispatch(<burn::backend::Dispatch as PointwiseOps>::pointwise(
+            x.into_dispatch(),
+            weight.into_dispatch(),
+            bias.into_dispatch(),
+        ))
+    } else {
+        composed(x, weight, bias)
+    }
+}
+
+/// [`pointwise`] from Burn's tensor ops, on any backend.
+fn composed(x: Tensor<3>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<3> {
+    let [o, _] = weight.dims();
+    weight.unsqueeze_dim::<3>(0).matmul(x) + bias.reshape([1, o, 1])
+}
+
+/// The fused operation. Only flex implements it (and autodiff over flex); [`pointwise`] sends
+/// every other backend through the composition.
+#[backend_extension(Flex, Autodiff)]
+pub trait PointwiseOps: Backend {
+    /// The output [B, C_out, N].
+    fn pointwise(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
+    /// The gradient of x, [B, C_in, N], from the output's `grad`.
+    fn pointwise_input_grad(
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
+    /// The gradients of the weight, [C_out, C_in], and the bias, [C_out].
+    fn pointwise_params_grad(
+        x: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>);
+}
+
+impl PointwiseOps for Flex {
+    fn pointwise(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
+        let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
+        let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
+        let (xs, w, bias) = (values(&x), values(&weight), values(&bias));
+        let mut out = vec![0.0; b * o * n];
+        out.par_chunks_mut(o * n)
+            .zip(xs.par_chunks(i * n))
+            .for_each(|(y, x)| {
+                for (row, &v) in y.chunks_exact_mut(n).zip(bias) {
+                    row.fill(v);
+                }
+                let (w, x) = (Matrix::row_major(w, i), Matrix::row_major(x, n));
+                gemm(w, x, y, (o, i, n), true);
+            });
+        owned(out, Shape::new([b, o, n]))
+    }
+
+    fn pointwise_input_grad(weight: FlexTensor, grad: FlexTensor) -> FlexTensor {
+        let (weight, grad) = (contiguous(weight), contiguous(grad));
+        let ([b, o, n], i) = (clouds(&grad), dims(&weight)[1]);
+        let (w, gs) = (values(&weight), values(&grad));
+        let mut x_grad = vec![0.0; b * i * n];
+        x_grad
+            .par_chunks_mut(i * n)
+            .zip(gs.par_chunks(o * n))
+            .for_each(|(dx, g)| {
+                let (wt, g) = (Matrix::row_major(w, i).t(), Matrix::row_major(g, n));
+                gemm(wt, g, dx, (i, o, n), false);
+            });
+        owned(x_grad, Shape::new([b, i, n]))
+    }
+
+    fn pointwise_params_grad(x: FlexTensor, grad: FlexTensor) -> (FlexTensor, FlexTensor) {
+        let (x, grad) = (contiguous(x), contiguous(grad));
+        let ([b, i, n], o) = (clouds(&x), dims(&grad)[1]);
+        let (xs, gs) = (values(&x), values(&grad));
+        // One weight gradient and one bias gradient per cloud, summed in cloud order below.
+        let mut per_cloud = vec![0.0; b * o * i];
+        let bias_sums: Vec<Vec<f64>> = per_cloud
+            .par_chunks_mut(o * i)
+            .zip(xs.par_chunks(i * n).zip(gs.par_chunks(o * n)))
+            .map(|(dw, (x, g))| {
+                let (g_rows, xt) = (Matrix::row_major(g, n), Matrix::row_major(x, n).t());
+                gemm(g_rows, xt, dw, (o, n, i), false);
+                g.chunks_exact(n)
+                    .map(|row| row.iter().map(|&v| v as f64).sum())
+                    .collect()
+            })
+            .collect();
+        let mut weight_grad = vec![0.0f32; o * i];
+        for dw in per_cloud.chunks_exact(o * i) {
+            weight_grad.iter_mut().zip(dw).for_each(|(a, &v)| *a += v);
+        }
+        let bias_grad = (0..o)
+            .map(|k| bias_sums.iter().map(|s| s[k]).sum::<f64>() as f32)
+            .collect();
+        (
+            owned(weight_grad, Shape::new([o, i])),
+            owned(bias_grad, Shape::new([o])),
+        )
+    }
+}
+
+/// [B, C, N] of a cloud batch.
+fn clouds(t: &FlexTensor) -> [usize; 3] {
+    match dims(t)[..] {
+        [b, c, n] => [b, c, n],
+        ref other => unreachable!("a 1×1 convolution takes [B, C, N], got {other:?}"),
+    }
+}
+
+#[derive(Debug)]
+struct PointwiseBackward;
+
+impl<B: PointwiseOps> Backward<B, 3> for PointwiseBackward {
+    /// x, weight.
+    type State = (FloatTensor<B>, FloatTensor<B>);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_weight, node_bias] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x, weight) = ops.state;
+        if node_weight.is_some() || node_bias.is_some() {
+            let (weight_grad, bias_grad) = B::pointwise_params_grad(x, grad.clone());
+            for (node, value) in [(node_weight, weight_grad), (node_bias, bias_grad)] {
+                if let Some(node) = node {
+                    grads.register::<B>(node.id, value);
+                }
+            }
+        }
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, B::pointwise_input_grad(weight, grad));
+        }
+    }
+}
+
+impl<B: PointwiseOps, C: CheckpointStrategy> PointwiseOps for Autodiff<B, C> {
+    fn pointwise(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        let (px, pw) = (x.primitive().clone(), weight.primitive().clone());
+        let out = B::pointwise(px.clone(), pw.clone(), bias.primitive().clone());
+        match PointwiseBackward
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish((px, pw), out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+
+    fn pointwise_input_grad(
+        _weight: FloatTensor<Self>,
+        _grad: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        unreachable!("the backward of the fused 1×1 convolution is not differentiated again")
+    }
+
+    fn pointwise_params_grad(
+        _x: FloatTensor<Self>,
+        _grad: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("the backward of the fused 1×1 convolution is not differentiated again")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+    use rand::{Rng, SeedableRng};
+
+    fn random<const D: usize>(shape: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let n = shape.iter().product();
+        let values: Vec<f32> = (0..n).map(|_| r.gen_range(-1.0..1.0)).collect();
+        Tensor::from_data(TensorData::new(values, shape), device)
+    }
+
+    fn vector<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// Output and the gradients of x, weight and bias of Σ conv(x) · r.
+    fn run([b, i, o, n]: [usize; 4], fuse: bool) -> [Vec<f32>; 4] {
+        let device = Device::flex().autodiff();
+        let x = random([b, i, n], 1, &device).require_grad();
+        let w = random([o, i], 2, &device).require_grad();
+        let bias = random([o], 3, &device).require_grad();
+        let out = if fuse {
+            pointwise(x.clone(), w.clone(), bias.clone())
+        } else {
+            composed(x.clone(), w.clone(), bias.clone())
+        };
+        let grads = (out.clone() * random([b, o, n], 4, &device))
+            .sum()
+            .backward();
+        [
+            vector(out.inner()),
+            vector(x.grad(&grads).unwrap()),
+            vector(w.grad(&grads).unwrap()),
+            vector(bias.grad(&grads).unwrap()),
+        ]
+    }
+
+    #[test]
+    fn fused_pointwise_convolution_equals_the_composition_forward_and_backward() {
+        for shape in [[3, 5, 7, 37], [1, 3, 16, 1000], [4, 64, 32, 129]] {
+            let (fused, composed) = (run(shape, true), run(shape, false));
+            for (name, (a, b)) in ["output", "x grad", "weight grad", "bias grad"]
+                .iter()
+                .zip(fused.iter().zip(&composed))
+            {
+                assert_eq!(a.len(), b.len(), "{shape:?} {name}");
+                for (k, (x, y)) in a.iter().zip(b).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+                        "{shape:?} {name}[{k}]: fused {x}, composed {y}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_frozen_weight_still_passes_the_input_gradient() {
+        let device = Device::flex().autodiff();
+        let x = random([2, 3, 11], 1, &device).require_grad();
+        let (w, bias) = (random([4, 3], 2, &device), random([4], 3, &device));
+        let fused = pointwise(x.clone(), w.clone(), bias.clone())
+            .sum()
+            .backward();
+        let plain = composed(x.clone(), w, bias).sum().backward();
+        let (a, b) = (
+            vector(x.grad(&fused).unwrap()),
+            vector(x.grad(&plain).unwrap()),
+        );
+        assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-5));
+    }
+}
