@@ -1,6 +1,7 @@
 //! Where a PointNetVLAD training step goes, stage by stage: forward + backward of each stage
 //! (the time of the network cut after it, less the time of the network cut before it), with
-//! BatchNorm + ReLU fused and with Burn's composition, in one run.
+//! ccl's fused flex operations (BatchNorm + ReLU, the 1×1 convolution) and with Burn's
+//! compositions, in one run.
 //!
 //! `cargo run --release --example step_profile -- [small|paper] [batch] [backend]`
 
@@ -123,7 +124,7 @@ fn main() {
         "{} × {} points, forward + backward per stage (ms, fastest of {REPEATS})",
         batch, config.points
     );
-    println!("| stage | Burn's BatchNorm + ReLU | fused | ");
+    println!("| stage | Burn's compositions | fused | ");
     println!("|---|---|---|");
     for (k, name) in NAMES.iter().enumerate() {
         let stage = |c: &Vec<f64>| c[k] - if k == 0 { 0.0 } else { c[k - 1] };
