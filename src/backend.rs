@@ -96,16 +96,35 @@ impl BackendKind {
     }
 }
 
+thread_local! {
+    /// Set while this thread probes a backend: its panic is reported as an error instead.
+    static SILENT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Installs, once, a panic hook that stays quiet for a probing thread and passes every other
+/// panic to the hook that was there before (so tests beside a probe keep their messages).
+fn quiet_while_probing() {
+    static INSTALLED: std::sync::Once = std::sync::Once::new();
+    INSTALLED.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !SILENT.with(|s| s.get()) {
+                previous(info)
+            }
+        }));
+    });
+}
+
 /// Runs one tiny computation, turning a backend panic (no adapter, no driver) into an error.
 fn probe(device: &Device) -> std::result::Result<(), String> {
+    quiet_while_probing();
     let device = device.clone();
-    let previous = std::panic::take_hook();
-    std::panic::set_hook(Box::new(|_| {}));
+    SILENT.with(|s| s.set(true));
     let result = std::panic::catch_unwind(move || {
         let t = Tensor::<1>::from_floats([1.0, 2.0], &device);
         t.sum().into_scalar::<f32>()
     });
-    std::panic::set_hook(previous);
+    SILENT.with(|s| s.set(false));
     match result {
         Ok(v) if (v - 3.0).abs() < 1e-6 => Ok(()),
         Ok(v) => Err(format!("probe computed {v} instead of 3")),

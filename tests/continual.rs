@@ -540,5 +540,8 @@ fn backends_agree_on_a_lifelongpr_step() {
     .unwrap();
     let results = step_on_every_backend("lifelongpr", &reference, config);
     assert_eq!(results[0].1.len(), 2, "one batch in each stage");
-    assert_agree(&results, 1e-4);
+    // 1e-3, as for CCL's step: the reference weights come from the shared device RNG, so
+    // beside other tests they vary, and for some draws the backends differed by 1.2e-4
+    // relative (the second batch's KD term, wgpu 0.0889886 vs flex 0.0889993).
+    assert_agree(&results, 1e-3);
 }
