@@ -84,8 +84,11 @@ fn main() {
 
     let (mut forward, mut backward) = (0.0, 0.0);
     for (&(s, k, kind, cin, cout), map) in layers.iter().zip(&maps) {
-        let features =
-            Tensor::<2>::random([map.in_len, cin], Distribution::Normal(0.0, 1.0), &train);
+        let features = Tensor::<2>::random(
+            [map.pairs.in_len, cin],
+            Distribution::Normal(0.0, 1.0),
+            &train,
+        );
         let weight = Tensor::<3>::random(
             [k * k * k, cin, cout],
             Distribution::Normal(0.0, 1.0),
@@ -119,8 +122,8 @@ fn main() {
         }
         println!(
             "stride {s} kernel {k} {cin:>3}→{cout:<3}: {:>7} → {:>7} rows, {:>8} pairs ({:>8} padded, {} buckets): forward {f:6.1} ms, backward {b:6.1} ms",
-            map.in_len,
-            map.out_len,
+            map.pairs.in_len,
+            map.pairs.out_len,
             map.pairs(),
             map.padded_pairs(),
             map.buckets().len()

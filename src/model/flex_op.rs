@@ -133,3 +133,34 @@ pub fn gemm(
         );
     }
 }
+
+/// Seeded tensors for the fused operations' tests, which compare them with Burn's composition.
+#[cfg(test)]
+pub mod test_tensors {
+    use burn::tensor::{Device, Tensor, TensorData};
+    use rand::{Rng, SeedableRng};
+
+    /// A tensor of uniform values in [−1, 1) drawn from `seed`.
+    pub fn random<const D: usize>(shape: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let n = shape.iter().product();
+        let values: Vec<f32> = (0..n).map(|_| r.gen_range(-1.0..1.0)).collect();
+        Tensor::from_data(TensorData::new(values, shape), device)
+    }
+
+    pub fn vector<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// Asserts that the fused operation's values equal the composition's within 1e-4
+    /// (relative above 1), `what` naming the case.
+    pub fn assert_fused_equals_composed(fused: &[f32], composed: &[f32], what: &str) {
+        assert_eq!(fused.len(), composed.len(), "{what}");
+        for (i, (x, y)) in fused.iter().zip(composed).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
+                "{what}[{i}]: fused {x}, composed {y}"
+            );
+        }
+    }
+}

@@ -199,19 +199,8 @@ impl<B: PointwiseOps, C: CheckpointStrategy> PointwiseOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::{Device, TensorData};
-    use rand::{Rng, SeedableRng};
-
-    fn random<const D: usize>(shape: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
-        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let n = shape.iter().product();
-        let values: Vec<f32> = (0..n).map(|_| r.gen_range(-1.0..1.0)).collect();
-        Tensor::from_data(TensorData::new(values, shape), device)
-    }
-
-    fn vector<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap()
-    }
+    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use burn::tensor::Device;
 
     /// Output and the gradients of x, weight and bias of Σ conv(x) · r.
     fn run([b, i, o, n]: [usize; 4], fuse: bool) -> [Vec<f32>; 4] {
@@ -243,13 +232,7 @@ mod tests {
                 .iter()
                 .zip(fused.iter().zip(&composed))
             {
-                assert_eq!(a.len(), b.len(), "{shape:?} {name}");
-                for (k, (x, y)) in a.iter().zip(b).enumerate() {
-                    assert!(
-                        (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
-                        "{shape:?} {name}[{k}]: fused {x}, composed {y}"
-                    );
-                }
+                assert_fused_equals_composed(a, b, &format!("{shape:?} {name}"));
             }
         }
     }

@@ -27,7 +27,7 @@ pub(crate) fn composed(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) 
     let [_, cin, cout] = weight.dims();
     let device = features.device();
     let padded = Tensor::cat(vec![features, Tensor::zeros([1, cin], &device)], 0); // [M_in + 1, C_in]
-    let mut out = Tensor::zeros([map.out_len + 1, cout], &device); // the last row takes padding
+    let mut out = Tensor::zeros([map.pairs.out_len + 1, cout], &device); // the last row takes padding
     for Bucket {
         offsets,
         rows,
@@ -45,7 +45,7 @@ pub(crate) fn composed(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) 
             .reshape([n * rows, cout]);
         out = out.select_assign(0, output.clone(), products, IndexingUpdateOp::Add);
     }
-    out.slice([0..map.out_len, 0..cout]) // [M_out, C_out]
+    out.slice([0..map.pairs.out_len, 0..cout]) // [M_out, C_out]
 }
 
 /// A sparse convolution of `x` with `weight` [k³, C_in, C_out], stride 1 or 2.

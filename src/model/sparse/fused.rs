@@ -150,18 +150,44 @@ fn offset_matrix(
     }
 }
 
+/// Every offset's products added into fresh rows: forward, out[o] += x[i] · W_δ over the
+/// pairs (i, o); backward (the features' gradient), dx[i] += g[o] · W_δᵀ.
+fn add_all_offsets(
+    src: FlexTensor,
+    weight: FlexTensor,
+    pairs: &Pairs,
+    backward: bool,
+) -> FlexTensor {
+    let (src, w) = (contiguous(src), contiguous(weight));
+    let [_, cin, cout] = dims(&w)[..] else {
+        unreachable!("a convolution weight is [k³, C_in, C_out]")
+    };
+    let (rows, src_width, dst_width) = if backward {
+        (pairs.in_len, cout, cin)
+    } else {
+        (pairs.out_len, cin, cout)
+    };
+    let mut dst = vec![0.0; rows * dst_width];
+    for (k, (input, output)) in pairs.offsets.iter().enumerate() {
+        let matrix = offset_matrix(values(&w), k, (cin, cout), backward);
+        let (from, to) = if backward {
+            (output, input)
+        } else {
+            (input, output)
+        };
+        add_products(
+            (values(&src), src_width),
+            (&mut dst, dst_width),
+            (from, to),
+            matrix,
+        );
+    }
+    owned(dst, Shape::new([rows, dst_width]))
+}
+
 impl SparseConvOps for Flex {
     fn sparse_convolve(features: FlexTensor, weight: FlexTensor, pairs: Arc<Pairs>) -> FlexTensor {
-        let (x, w) = (contiguous(features), contiguous(weight));
-        let [_, cin, cout] = dims(&w)[..] else {
-            unreachable!("a convolution weight is [k³, C_in, C_out]")
-        };
-        let mut out = vec![0.0; pairs.out_len * cout];
-        for (k, (input, output)) in pairs.offsets.iter().enumerate() {
-            let matrix = offset_matrix(values(&w), k, (cin, cout), false);
-            add_products((values(&x), cin), (&mut out, cout), (input, output), matrix);
-        }
-        owned(out, Shape::new([pairs.out_len, cout]))
+        add_all_offsets(features, weight, &pairs, false)
     }
 
     fn sparse_convolve_features_grad(
@@ -169,21 +195,7 @@ impl SparseConvOps for Flex {
         pairs: Arc<Pairs>,
         grad: FlexTensor,
     ) -> FlexTensor {
-        let (w, g) = (contiguous(weight), contiguous(grad));
-        let [_, cin, cout] = dims(&w)[..] else {
-            unreachable!("a convolution weight is [k³, C_in, C_out]")
-        };
-        let mut features_grad = vec![0.0; pairs.in_len * cin];
-        for (k, (input, output)) in pairs.offsets.iter().enumerate() {
-            let matrix = offset_matrix(values(&w), k, (cin, cout), true);
-            add_products(
-                (values(&g), cout),
-                (&mut features_grad, cin),
-                (output, input),
-                matrix,
-            );
-        }
-        owned(features_grad, Shape::new([pairs.in_len, cin]))
+        add_all_offsets(grad, weight, &pairs, true)
     }
 
     fn sparse_convolve_weight_grad(
@@ -273,6 +285,7 @@ impl<B: SparseConvOps, C: CheckpointStrategy> SparseConvOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
     use crate::model::sparse::conv::composed;
     use crate::model::sparse::kernel_map::MapKind;
     use crate::model::sparse::{from_coords, Coord};
@@ -296,18 +309,6 @@ mod tests {
             }
         }
         out
-    }
-
-    /// A tensor of uniform values in [−1, 1) drawn from `seed`.
-    fn random<const D: usize>(shape: [usize; D], seed: u64, device: &Device) -> Tensor<D> {
-        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let n = shape.iter().product();
-        let values: Vec<f32> = (0..n).map(|_| r.gen_range(-1.0..1.0)).collect();
-        Tensor::from_data(burn::tensor::TensorData::new(values, shape), device)
-    }
-
-    fn vector<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap()
     }
 
     /// Output, feature gradient and weight gradient of Σ conv(x, w) · r through the map of
@@ -361,13 +362,7 @@ mod tests {
                 .iter()
                 .zip(fused.iter().zip(&composed))
             {
-                assert_eq!(a.len(), b.len(), "{kind:?} k={kernel} {name}");
-                for (i, (x, y)) in a.iter().zip(b).enumerate() {
-                    assert!(
-                        (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
-                        "{kind:?} k={kernel} {name}[{i}]: fused {x}, composed {y}"
-                    );
-                }
+                assert_fused_equals_composed(a, b, &format!("{kind:?} k={kernel} {name}"));
             }
         }
     }

@@ -116,8 +116,7 @@ fn one_to_one(offsets: &[(Vec<i64>, Vec<i64>)], side: usize, len: usize) -> bool
 /// coordinate + δ, grouped into [`Bucket`]s.
 pub struct KernelMap {
     pub kernel: usize,
-    pub in_len: usize,
-    pub out_len: usize,
+    /// The pairs, with the input and output row counts.
     pub pairs: Arc<Pairs>,
     device: Device,
     buckets: OnceLock<Vec<Bucket>>,
@@ -157,8 +156,6 @@ impl KernelMap {
         );
         KernelMap {
             kernel,
-            in_len,
-            out_len,
             device: device.clone(),
             buckets: OnceLock::new(),
             pairs: Arc::new(Pairs {
@@ -175,7 +172,12 @@ impl KernelMap {
     }
 
     fn build_buckets(&self) -> Vec<Bucket> {
-        let (host, in_len, out_len) = (&self.pairs.offsets, self.in_len, self.out_len);
+        let Pairs {
+            in_len,
+            out_len,
+            offsets: host,
+        } = &*self.pairs;
+        let (in_len, out_len) = (*in_len, *out_len);
         let mut order: Vec<usize> = (0..host.len()).filter(|&k| !host[k].0.is_empty()).collect();
         order.sort_by_key(|&k| std::cmp::Reverse(host[k].0.len()));
         let ints = |v: Vec<i64>| {
@@ -226,7 +228,10 @@ impl KernelMap {
             .iter()
             .map(|(i, o)| (o.clone(), i.clone()))
             .collect();
-        KernelMap::from_pairs(self.kernel, self.out_len, self.in_len, host, &self.device)
+        let Pairs {
+            in_len, out_len, ..
+        } = *self.pairs;
+        KernelMap::from_pairs(self.kernel, out_len, in_len, host, &self.device)
     }
 
     /// Number of (input, output, offset) pairs.
