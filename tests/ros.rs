@@ -7,7 +7,7 @@ mod common;
 use ccl::data::mulran;
 use ccl::data::protocol::Protocol;
 use ccl::ros::cdr::CdrWriter;
-use ccl::ros::mcap::{Compression, McapWriter};
+use ccl::ros::mcap::{without_summary, write_options, Compression, McapWriter};
 use ccl::ros::messages::{
     datatype, encode_odometry, odometry_schema, point_cloud2_schema, Header, PointCloud2,
     PointField,
@@ -180,12 +180,11 @@ fn tf_message(header: &Header, pose: &StampedPose) -> Vec<u8> {
 
 impl TinyBag {
     fn bytes(&self, compression: Compression) -> Vec<u8> {
-        let mut w = McapWriter::new(Cursor::new(vec![]), "tiny.mcap", compression)
-            .unwrap()
-            .with_chunk_size(self.chunk);
+        let mut options = write_options(compression).chunk_size(Some(self.chunk as u64));
         if !self.summary {
-            w = w.without_summary();
+            options = without_summary(options);
         }
+        let mut w = McapWriter::with_options(Cursor::new(vec![]), "tiny.mcap", options).unwrap();
         let cs = w
             .add_schema(
                 "sensor_msgs/msg/PointCloud2",
@@ -390,6 +389,46 @@ fn ambiguous_missing_and_foreign_input_are_clear_errors() {
     );
 }
 
+#[test]
+fn corrupt_chunks_are_refused_with_what_the_mcap_crate_reports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let last = |bag: &[u8], what: &[u8]| {
+        bag.windows(what.len())
+            .rposition(|w| w == what)
+            .expect("the bag holds it")
+    };
+    for summary in [true, false] {
+        let bag = TinyBag {
+            summary,
+            ..Default::default()
+        };
+        // A flipped bit in a message of an uncompressed chunk: the chunk's CRC fails.
+        let mut bad = bag.bytes(Compression::None);
+        let at = last(&bad, b"intensity");
+        bad[at] ^= 0x20;
+        let e = ingest_bytes(&bad, tmp.path(), |_| {})
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("bag.mcap") && e.contains("Chunk CRC failed"),
+            "{e}"
+        );
+        // A compression nobody registered.
+        let mut bad = bag.bytes(Compression::Lz4);
+        while let Some(at) = bad.windows(3).position(|w| w == b"lz4") {
+            bad[at + 2] = b'9';
+        }
+        let e = ingest_bytes(&bad, tmp.path(), |_| {})
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("Unsupported compression format `lz9`"), "{e}");
+        assert!(
+            !tmp.path().join("site/bag").exists(),
+            "a failed ingest left a sequence"
+        );
+    }
+}
+
 /// A deterministic byte stream for the fuzz loop.
 fn next(state: &mut u64) -> u64 {
     *state = state
@@ -557,6 +596,10 @@ fn generate_format_mcap_writes_a_bag_per_drive() {
             .map(|c| c.topic.as_str())
             .collect();
         assert_eq!(topics, ["/os_cloud_node/points", "/odom"]);
+        let cloud = summary
+            .channels
+            .values()
+            .find(|c| c.topic == "/os_cloud_node/points");
         let counts = summary.message_counts.unwrap();
         let scans = mulran::list_scans(
             &out.join(if seq.starts_with("DCC") {
@@ -567,6 +610,6 @@ fn generate_format_mcap_writes_a_bag_per_drive() {
             .join(seq),
         )
         .unwrap();
-        assert_eq!(counts[&0], scans.len() as u64, "{seq}");
+        assert_eq!(counts[&cloud.unwrap().id], scans.len() as u64, "{seq}");
     }
 }

@@ -19,7 +19,7 @@ use crate::eval::learned::describe;
 use crate::eval::metrics::forgetting;
 use crate::fsutil::write_atomic;
 use crate::model::{backbone, checkpoint};
-use crate::plot::charts::{self, Bars, Heatmap, Lines, Scatter};
+use crate::plot::charts::{self, Bars, Heatmap, Lines, Scatter, Series};
 use crate::plot::tsne::{tsne, TsneOptions};
 use burn::tensor::Device;
 use std::fmt::Write as _;
@@ -119,10 +119,11 @@ fn transfer_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<cr
     (!panels.is_empty()).then(|| {
         charts::heatmaps(
             &format!(
-                "{}: R@1, trained on (row) / tested on (column), {b}",
+                "{}: Recall@1 (%) of models trained on one environment, {b}",
                 exp.name
             ),
-            &panels,
+            ["trained on", "tested on"],
+            panels,
             4,
         )
     })
@@ -147,8 +148,14 @@ fn heatmap_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<cra
             })
         })
         .collect();
-    (!panels.is_empty())
-        .then(|| charts::heatmaps(&format!("{}: recall matrices, {b}", exp.name), &panels, 4))
+    (!panels.is_empty()).then(|| {
+        charts::heatmaps(
+            &format!("{}: Recall@1 (%) after each step, {b}", exp.name),
+            ["after training on", "tested on"],
+            panels,
+            4,
+        )
+    })
 }
 
 fn curves_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crate::plot::Figure> {
@@ -162,31 +169,47 @@ fn curves_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crat
         if first.steps.len() < 2 {
             continue; // joint training has no curve
         }
-        let m = mean_matrix(&g);
         steps = first.steps.clone();
         env0 = first.environments[0].clone();
-        first_env.push((v.name.clone(), m.iter().map(|r| Some(r[0])).collect()));
-        forgot.push((
-            v.name.clone(),
-            (0..m.len()).map(|k| Some(forgetting(&m[..=k]))).collect(),
-        ));
+        // Per step, over the seeds: R@1 on the first environment and F so far.
+        let over_seeds = |f: &dyn Fn(&CellResult, usize) -> f64| {
+            let (mut mean, mut std) = (vec![], vec![]);
+            for k in 0..steps.len() {
+                let values: Vec<f64> = g.iter().map(|c| f(c, k)).collect();
+                let (m, sd) = mean_std(&values);
+                mean.push(Some(m));
+                std.push((values.len() > 1).then_some(sd));
+            }
+            Series {
+                name: v.name.clone(),
+                mean,
+                std,
+            }
+        };
+        first_env.push(over_seeds(&|c, k| c.recall_matrix[k][0]));
+        forgot.push(over_seeds(&|c, k| forgetting(&c.recall_matrix[..=k])));
     }
     if first_env.is_empty() {
         return None;
     }
     Some(charts::lines(
-        &format!("{}: over the steps, {b}", exp.name),
-        &[
+        &format!(
+            "{}: over the steps, {b} (mean ± std over {} seeds)",
+            exp.name,
+            exp.seeds.len()
+        ),
+        "after training on",
+        vec![
             Lines {
                 title: format!("Recall@1 on {env0}"),
                 x_labels: steps.clone(),
-                y_label: "R@1 (%)".into(),
+                y_label: "Recall@1 (%)".into(),
                 series: first_env,
             },
             Lines {
                 title: "mean forgetting".into(),
                 x_labels: steps,
-                y_label: "F (points)".into(),
+                y_label: "forgetting F (R@1 points)".into(),
                 series: forgot,
             },
         ],
@@ -224,7 +247,8 @@ fn memory_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crat
                 "{}: memory pairs per environment after each step, {b}",
                 exp.name
             ),
-            &panels,
+            ["after training on", "pairs in memory"],
+            panels,
         )
     })
 }
@@ -315,7 +339,7 @@ fn tsne_figure(
             names[0],
             names.get(1).map_or("", |s| s.as_str())
         ),
-        &panels,
+        panels,
         &names,
         4,
     )))

@@ -1,5 +1,6 @@
-//! Figures for reports: drawing primitives rendered to PNG and SVG ([`figure`]), the chart
-//! types the reports use ([`charts`]) and a t-SNE embedding for descriptor plots ([`tsne`]).
+//! Figures for reports: the chart types the reports use ([`charts`], drawn with `plotters`),
+//! a figure's rendering to PNG and SVG in an embedded DejaVu Sans ([`figure`]), and a t-SNE
+//! embedding for descriptor plots ([`tsne`]).
 
 pub mod charts;
 pub mod figure;
