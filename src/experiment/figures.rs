@@ -467,3 +467,65 @@ pub fn report(dir: &Path, device: &Device, with_tsne: bool) -> Result<ReportOutc
     outcome.files.push(report_path);
     Ok(outcome)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plot::charts::Chart;
+
+    fn cell(seed: u64, first: f64) -> CellResult {
+        let envs: Vec<String> = ["oxford", "dcc", "riverside"].map(String::from).to_vec();
+        let m = vec![
+            vec![first, 30.0, 30.0],
+            vec![first - 5.0, 50.0, 31.0],
+            vec![first - 9.0, 45.0, 60.0],
+        ];
+        CellResult {
+            variant: "fine-tuning".into(),
+            backbone: "pointnetvlad-small".into(),
+            seed,
+            trained_on: None,
+            environments: envs.clone(),
+            steps: envs,
+            recall_at_1_percent: vec![vec![None; 3]; 3],
+            mean_recall_at_1: 0.0,
+            mir_at_1: 0.0,
+            forgetting: 0.0,
+            forgetting_tracker: 0.0,
+            memory: vec![vec![]; 3],
+            train_seconds: 1.0,
+            recall_matrix: m,
+        }
+    }
+
+    #[test]
+    fn curves_carry_error_bars_once_a_variant_has_two_seeds() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/methods.toml");
+        let exp = Experiment::load(&path).unwrap();
+        let bars = |cells: &[CellResult]| {
+            let figure = curves_figure(&exp, cells, "pointnetvlad-small").unwrap();
+            let Chart::Lines { panels, .. } = &figure.chart else {
+                panic!("curves are a line chart")
+            };
+            panels
+                .iter()
+                .map(|p| p.series[0].error_bars().len())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(
+            bars(&[cell(1, 40.0)]),
+            [0, 0],
+            "one seed: no spread to draw"
+        );
+        // Two seeds: a bar at every step of both panels, around the mean of the seeds.
+        let two = [cell(1, 40.0), cell(2, 44.0)];
+        assert_eq!(bars(&two), [3, 3]);
+        let figure = curves_figure(&exp, &two, "pointnetvlad-small").unwrap();
+        let Chart::Lines { panels, .. } = &figure.chart else {
+            unreachable!()
+        };
+        let (i, lo, mean, hi) = panels[0].series[0].error_bars()[0];
+        assert_eq!(i, 0);
+        assert!((mean - 42.0).abs() < 1e-9 && (hi - lo - 2.0 * 8f64.sqrt()).abs() < 1e-9);
+    }
+}
