@@ -142,7 +142,6 @@ impl<DB: DrawingBackend> Pen<'_, DB> {
         Ok(())
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn text(
         &self,
         at: [f64; 2],
@@ -292,27 +291,35 @@ impl Chart {
             }
             Chart::Lines { title, panels, .. } => {
                 let w = (panels.len().max(1) as f64 * LINE_PANEL[0]).max(title_width(title));
-                let names = panels.first().map_or(vec![], series_names);
-                (w, HEAD + LINE_PANEL[1] + legend_height(&names, w))
+                (w, HEAD + LINE_PANEL[1] + legend_height(&self.legend(), w))
             }
             Chart::Scatters {
                 title,
                 panels,
-                classes,
                 columns,
+                ..
             } => {
                 let (gc, gr) = grid(panels.len(), *columns);
                 let w = (gc as f64 * SCATTER_SIDE).max(title_width(title));
-                (
-                    w,
-                    HEAD + gr as f64 * SCATTER_SIDE + legend_height(classes, w),
-                )
+                let legend = legend_height(&self.legend(), w);
+                (w, HEAD + gr as f64 * SCATTER_SIDE + legend)
             }
             Chart::Bars { title, panels, .. } => {
                 let w = (panels.len().max(1) as f64 * BAR_PANEL[0]).max(title_width(title));
-                let names = panels.first().map_or(vec![], |p| p.stacks.clone());
-                (w, HEAD + BAR_PANEL[1] + legend_height(&names, w))
+                (w, HEAD + BAR_PANEL[1] + legend_height(&self.legend(), w))
             }
+        }
+    }
+
+    /// The names the legend lists: the series, classes or stacks (heatmaps have a colour bar).
+    fn legend(&self) -> Vec<String> {
+        match self {
+            Chart::Heatmaps { .. } => vec![],
+            Chart::Lines { panels, .. } => panels.first().map_or(vec![], |p| {
+                p.series.iter().map(|s| s.name.clone()).collect()
+            }),
+            Chart::Scatters { classes, .. } => classes.clone(),
+            Chart::Bars { panels, .. } => panels.first().map_or(vec![], |p| p.stacks.clone()),
         }
     }
 
@@ -343,8 +350,7 @@ impl Chart {
                         pen.panel(k as f64 * LINE_PANEL[0], HEAD, LINE_PANEL[0], LINE_PANEL[1]);
                     draw_lines(&area, scale, x_axis, p)?;
                 }
-                let names = panels.first().map_or(vec![], series_names);
-                pen.legend(HEAD + LINE_PANEL[1], width, &names)
+                pen.legend(HEAD + LINE_PANEL[1], width, &self.legend())
             }
             Chart::Scatters {
                 title,
@@ -377,15 +383,10 @@ impl Chart {
                     let area = pen.panel(k as f64 * BAR_PANEL[0], HEAD, BAR_PANEL[0], BAR_PANEL[1]);
                     draw_bars(&area, scale, [x_axis, y_axis], p)?;
                 }
-                let names = panels.first().map_or(vec![], |p| p.stacks.clone());
-                pen.legend(HEAD + BAR_PANEL[1], width, &names)
+                pen.legend(HEAD + BAR_PANEL[1], width, &self.legend())
             }
         }
     }
-}
-
-fn series_names(p: &Lines) -> Vec<String> {
-    p.series.iter().map(|s| s.name.clone()).collect()
 }
 
 fn draw_heatmaps<DB: DrawingBackend>(

@@ -212,10 +212,15 @@ impl McapReader {
     /// The summary section, or `None` when the file has none (written by a streaming writer,
     /// or cut off before its end).
     pub fn read_summary(&mut self) -> Result<Option<Summary>> {
+        Ok(self.summary()?.cloned())
+    }
+
+    /// The summary section, read on first use.
+    fn summary(&mut self) -> Result<Option<&Summary>> {
         if self.summary.is_none() {
             self.summary = Some(self.summary_section()?);
         }
-        Ok(self.summary.clone().flatten())
+        Ok(self.summary.as_ref().and_then(Option::as_ref))
     }
 
     fn summary_section(&mut self) -> Result<Option<Summary>> {
@@ -275,8 +280,8 @@ impl McapReader {
 
     fn start(&mut self) -> Result<Source> {
         let mut chunks = self
-            .read_summary()?
-            .map(|s| s.chunk_indexes)
+            .summary()?
+            .map(|s| s.chunk_indexes.clone())
             .unwrap_or_default();
         if chunks.is_empty() {
             self.file.seek(SeekFrom::Start(0)).at(&self.path)?;
