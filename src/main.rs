@@ -116,6 +116,25 @@ enum Command {
         #[arg(long, value_enum)]
         backend: Option<BackendKind>,
     },
+    /// The benchmark ablation for a learned descriptor: a transfer matrix made on the full
+    /// benchmark beside the same experiment's matrices on benchmarks generated `--without` a
+    /// mechanism, and the share of the off-diagonal drop each mechanism accounts for.
+    CompareTransfer {
+        /// Results folder of the transfer experiment on the full benchmark.
+        reference: PathBuf,
+        /// Results folders of the same experiment on ablated benchmarks.
+        #[arg(required = true)]
+        ablated: Vec<PathBuf>,
+        /// The variant to compare (needed where a folder has several).
+        #[arg(long)]
+        variant: Option<String>,
+        /// The backbone to compare (needed where a folder has several).
+        #[arg(long)]
+        backbone: Option<String>,
+        /// Also write the table to this Markdown file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// mR@1, mIR@1, F and the tracker F of a recall matrix CSV (the layout of a cell's
     /// `recall_matrix.csv`: `after_step,<environment>,…`, a row per step, `-` where untested).
     Metrics {
@@ -389,6 +408,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 r.megabytes_per_second(),
                 r.protocol.display()
             );
+        }
+        Command::CompareTransfer {
+            reference,
+            ablated,
+            variant,
+            backbone,
+            out,
+        } => {
+            let table = ccl::experiment::transfer_ablation::compare(
+                &reference,
+                &ablated,
+                variant.as_deref(),
+                backbone.as_deref(),
+            )?;
+            print!("{table}");
+            if let Some(out) = out {
+                ccl::fsutil::write_atomic(&out, table.as_bytes())?;
+            }
         }
         Command::Metrics { matrix, json } => {
             let scores = ccl::eval::matrix_file::MatrixFile::read(&matrix)?.scores();
@@ -670,8 +707,14 @@ fn main() -> std::process::ExitCode {
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            let causes: Vec<String> = e.chain().map(|c| c.to_string()).collect();
-            eprintln!("error: {}", causes.join(": "));
+            // An error's own message may already end with its source's (I/O errors do).
+            let mut message = e.to_string();
+            for cause in e.chain().skip(1).map(|c| c.to_string()) {
+                if !message.ends_with(&cause) {
+                    message = format!("{message}: {cause}");
+                }
+            }
+            eprintln!("error: {message}");
             std::process::ExitCode::FAILURE
         }
     }

@@ -527,6 +527,26 @@ fn transfer_matrix_sweep_and_benchmark_identity_on_the_smoke_preset() {
         .join("figures/transfer-pointnetvlad-small.png")
         .is_file());
 
+    // The benchmark ablation's comparison: a folder against itself accounts for none of its
+    // own drop; with two variants in the folder, one must be named.
+    use ccl::experiment::transfer_ablation::compare;
+    let e = compare(&out, &[out.clone()], None, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("--variant") && e.contains("original, ours"),
+        "{e}"
+    );
+    let table = compare(&out, &[out.clone()], Some("original"), None).unwrap();
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| (none")).collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    let columns: Vec<Vec<&str>> = rows.iter().map(|r| r.split(" | ").collect()).collect();
+    let share = columns[0].len() - 2;
+    assert_eq!(columns[0][..share], columns[1][..share], "{table}");
+    assert_eq!(columns[0][share], "–");
+    // "–" where the smoke matrix has no drop to share out (median ratio ≥ 1).
+    assert!(["+0 %", "–"].contains(&columns[1][share]), "{table}");
+
     // Results of another benchmark never join this folder, and nothing in it changes.
     let mut other = json.clone();
     other["benchmark"] = serde_json::Value::String("ccl-synthetic v1 demo seed 1".into());

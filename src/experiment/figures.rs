@@ -40,7 +40,7 @@ pub struct ReportOutcome {
 
 /// An experiment's configuration, benchmark identity and cells, each cell rescored from its
 /// recall matrix (results written before a metric existed gain it).
-fn read_results(dir: &Path) -> Result<(Experiment, String, Vec<CellResult>)> {
+pub(crate) fn read_results(dir: &Path) -> Result<(Experiment, String, Vec<CellResult>)> {
     let path = dir.join("results.json");
     let text = std::fs::read_to_string(&path).at(&path)?;
     let json: serde_json::Value =

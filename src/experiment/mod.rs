@@ -6,3 +6,4 @@ pub mod figures;
 pub mod report;
 pub mod runner;
 pub mod transfer;
+pub mod transfer_ablation;
