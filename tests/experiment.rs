@@ -530,14 +530,14 @@ fn transfer_matrix_sweep_and_benchmark_identity_on_the_smoke_preset() {
     // The benchmark ablation's comparison: a folder against itself accounts for none of its
     // own drop; with two variants in the folder, one must be named.
     use ccl::experiment::transfer_ablation::compare;
-    let e = compare(&out, &[out.clone()], None, None)
+    let e = compare(&out, std::slice::from_ref(&out), None, None)
         .unwrap_err()
         .to_string();
     assert!(
         e.contains("--variant") && e.contains("original, ours"),
         "{e}"
     );
-    let table = compare(&out, &[out.clone()], Some("original"), None).unwrap();
+    let table = compare(&out, std::slice::from_ref(&out), Some("original"), None).unwrap();
     let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| (none")).collect();
     assert_eq!(rows.len(), 2, "{table}");
     let columns: Vec<Vec<&str>> = rows.iter().map(|r| r.split(" | ").collect()).collect();
