@@ -6,11 +6,11 @@ mod common;
 
 use ccl::data::mulran;
 use ccl::data::protocol::Protocol;
-use ccl::ros::cdr::CdrWriter;
+use ccl::ros::cdr;
 use ccl::ros::mcap::{without_summary, write_options, Compression, McapWriter};
 use ccl::ros::messages::{
     datatype, encode_odometry, odometry_schema, point_cloud2_schema, Header, PointCloud2,
-    PointField,
+    PointField, Pose, TfMessage, TransformStamped,
 };
 use ccl::ros::pose::StampedPose;
 use ccl::ros::{export_sequence, ingest, IngestOptions};
@@ -161,21 +161,20 @@ fn tiny_cloud(ns: i64, points: usize) -> Vec<u8> {
 
 /// A TFMessage placing a decoy `base_link` and then `pose.frame`.
 fn tf_message(header: &Header, pose: &StampedPose) -> Vec<u8> {
-    let mut w = CdrWriter::new(true);
-    w.sequence_len(2);
-    for (child, t) in [
+    let transforms = [
         ("base_link", [9.0, 9.0, 9.0]),
         (pose.frame.as_str(), pose.translation),
-    ] {
-        w.i32((header.stamp_ns / 1_000_000_000) as i32);
-        w.u32((header.stamp_ns % 1_000_000_000) as u32);
-        w.string(&header.frame_id);
-        w.string(child);
-        for v in t.iter().chain(&pose.rotation) {
-            w.f64(*v);
-        }
-    }
-    w.finish()
+    ]
+    .map(|(child, t)| TransformStamped {
+        header: header.clone(),
+        child_frame_id: child.into(),
+        transform: Pose {
+            position: t,
+            orientation: pose.rotation,
+        },
+    })
+    .to_vec();
+    cdr::encode(&TfMessage { transforms }, true)
 }
 
 impl TinyBag {

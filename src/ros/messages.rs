@@ -2,8 +2,9 @@
 //! `sensor_msgs/msg/PointCloud2` for the scans and `nav_msgs/msg/Odometry`,
 //! `geometry_msgs/msg/PoseStamped` or `tf2_msgs/msg/TFMessage` for the poses.
 
-use super::cdr::{CdrError, CdrReader, CdrWriter};
+use super::cdr::{self, CdrError};
 use super::pose::StampedPose;
+use serde::{Deserialize, Serialize};
 
 /// What a channel's schema says its messages are.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,27 +33,48 @@ impl MessageKind {
 }
 
 /// `std_msgs/Header`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(from = "WireHeader", into = "WireHeader")]
 pub struct Header {
     /// `stamp.sec · 10⁹ + stamp.nanosec`.
     pub stamp_ns: i64,
     pub frame_id: String,
 }
 
-fn read_header(r: &mut CdrReader) -> Result<Header, CdrError> {
-    let sec = r.i32("header.stamp.sec")?;
-    let nanosec = r.u32("header.stamp.nanosec")?;
-    let frame_id = r.string("header.frame_id")?;
-    Ok(Header {
-        stamp_ns: sec as i64 * 1_000_000_000 + nanosec as i64,
-        frame_id,
-    })
+/// `builtin_interfaces/Time`.
+#[derive(Serialize, Deserialize)]
+struct Time {
+    sec: i32,
+    nanosec: u32,
 }
 
-fn write_header(w: &mut CdrWriter, h: &Header) {
-    w.i32(h.stamp_ns.div_euclid(1_000_000_000) as i32);
-    w.u32(h.stamp_ns.rem_euclid(1_000_000_000) as u32);
-    w.string(&h.frame_id);
+/// `std_msgs/Header` as it is on the wire.
+#[derive(Serialize, Deserialize)]
+struct WireHeader {
+    stamp: Time,
+    #[serde(deserialize_with = "cdr::string")]
+    frame_id: String,
+}
+
+impl From<WireHeader> for Header {
+    fn from(h: WireHeader) -> Header {
+        Header {
+            stamp_ns: h.stamp.sec as i64 * 1_000_000_000 + h.stamp.nanosec as i64,
+            frame_id: h.frame_id,
+        }
+    }
+}
+
+impl From<Header> for WireHeader {
+    fn from(h: Header) -> WireHeader {
+        WireHeader {
+            stamp: Time {
+                sec: h.stamp_ns.div_euclid(1_000_000_000) as i32,
+                nanosec: h.stamp_ns.rem_euclid(1_000_000_000) as u32,
+            },
+            frame_id: h.frame_id,
+        }
+    }
 }
 
 /// PointField datatypes.
@@ -79,8 +101,9 @@ pub mod datatype {
 }
 
 /// `sensor_msgs/PointField`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PointField {
+    #[serde(deserialize_with = "cdr::string")]
     pub name: String,
     pub offset: u32,
     pub datatype: u8,
@@ -88,7 +111,7 @@ pub struct PointField {
 }
 
 /// `sensor_msgs/PointCloud2`, its data borrowed from the message.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PointCloud2<'a> {
     pub header: Header,
     pub height: u32,
@@ -97,6 +120,7 @@ pub struct PointCloud2<'a> {
     pub is_bigendian: bool,
     pub point_step: u32,
     pub row_step: u32,
+    #[serde(borrow, with = "serde_bytes")]
     pub data: &'a [u8],
     pub is_dense: bool,
 }
@@ -135,32 +159,7 @@ fn value(b: &[u8], datatype: u8, big: bool) -> f64 {
 
 impl<'a> PointCloud2<'a> {
     pub fn decode(bytes: &'a [u8]) -> Result<PointCloud2<'a>, CdrError> {
-        let mut r = CdrReader::new(bytes)?;
-        let header = read_header(&mut r)?;
-        let height = r.u32("height")?;
-        let width = r.u32("width")?;
-        // A PointField takes at least 4 + 1 + 4 + 1 + 4 bytes.
-        let n = r.sequence_len(14, "fields")?;
-        let mut fields = Vec::with_capacity(n);
-        for _ in 0..n {
-            fields.push(PointField {
-                name: r.string("fields.name")?,
-                offset: r.u32("fields.offset")?,
-                datatype: r.u8("fields.datatype")?,
-                count: r.u32("fields.count")?,
-            });
-        }
-        Ok(PointCloud2 {
-            header,
-            height,
-            width,
-            fields,
-            is_bigendian: r.bool("is_bigendian")?,
-            point_step: r.u32("point_step")?,
-            row_step: r.u32("row_step")?,
-            data: r.byte_sequence("data")?,
-            is_dense: r.bool("is_dense")?,
-        })
+        cdr::decode(bytes, "sensor_msgs/PointCloud2")
     }
 
     fn field(&self, name: &str) -> Option<&PointField> {
@@ -237,104 +236,109 @@ impl<'a> PointCloud2<'a> {
     }
 
     pub fn encode(&self, little: bool) -> Vec<u8> {
-        let mut w = CdrWriter::new(little);
-        write_header(&mut w, &self.header);
-        w.u32(self.height);
-        w.u32(self.width);
-        w.sequence_len(self.fields.len());
-        for f in &self.fields {
-            w.string(&f.name);
-            w.u32(f.offset);
-            w.u8(f.datatype);
-            w.u32(f.count);
-        }
-        w.bool(self.is_bigendian);
-        w.u32(self.point_step);
-        w.u32(self.row_step);
-        w.byte_sequence(self.data);
-        w.bool(self.is_dense);
-        w.finish()
+        cdr::encode(self, little)
     }
 }
 
-fn read_pose(r: &mut CdrReader) -> Result<([f64; 3], [f64; 4]), CdrError> {
-    let mut t = [0.0; 3];
-    for (k, v) in t.iter_mut().enumerate() {
-        *v = r.f64(["position.x", "position.y", "position.z"][k])?;
+/// `geometry_msgs/Pose` (and, with the same layout, `geometry_msgs/Transform`): position or
+/// translation x, y, z, then the orientation quaternion x, y, z, w.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    pub position: [f64; 3],
+    pub orientation: [f64; 4],
+}
+
+/// The start of `nav_msgs/Odometry`: what a pose needs (covariance and twist are not read).
+#[derive(Deserialize)]
+struct OdometryPose {
+    header: Header,
+    #[serde(deserialize_with = "cdr::string")]
+    child_frame_id: String,
+    pose: Pose,
+}
+
+/// `geometry_msgs/PoseStamped`.
+#[derive(Deserialize)]
+struct PoseStamped {
+    header: Header,
+    pose: Pose,
+}
+
+/// `geometry_msgs/TransformStamped`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    pub header: Header,
+    #[serde(deserialize_with = "cdr::string")]
+    pub child_frame_id: String,
+    pub transform: Pose,
+}
+
+/// `tf2_msgs/TFMessage`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+fn stamped(header: &Header, frame: String, pose: Pose) -> StampedPose {
+    StampedPose {
+        ns: header.stamp_ns,
+        frame,
+        translation: pose.position,
+        rotation: pose.orientation,
     }
-    let mut q = [0.0; 4];
-    for (k, v) in q.iter_mut().enumerate() {
-        *v = r.f64(
-            [
-                "orientation.x",
-                "orientation.y",
-                "orientation.z",
-                "orientation.w",
-            ][k],
-        )?;
-    }
-    Ok((t, q))
 }
 
 /// The poses a message of a pose kind carries (several for a TFMessage). A pose's `frame` is
 /// the frame it places: Odometry's and TF's child frame, PoseStamped's header frame.
 pub fn decode_poses(kind: MessageKind, bytes: &[u8]) -> Result<Vec<StampedPose>, CdrError> {
-    let mut r = CdrReader::new(bytes)?;
-    match kind {
+    Ok(match kind {
         MessageKind::Odometry => {
-            let header = read_header(&mut r)?;
-            let child = r.string("child_frame_id")?;
-            let (translation, rotation) = read_pose(&mut r)?;
-            Ok(vec![StampedPose {
-                ns: header.stamp_ns,
-                frame: child,
-                translation,
-                rotation,
-            }])
+            let m: OdometryPose = cdr::decode(bytes, "nav_msgs/Odometry")?;
+            vec![stamped(&m.header, m.child_frame_id, m.pose)]
         }
         MessageKind::PoseStamped => {
-            let header = read_header(&mut r)?;
-            let (translation, rotation) = read_pose(&mut r)?;
-            Ok(vec![StampedPose {
-                ns: header.stamp_ns,
-                frame: header.frame_id,
-                translation,
-                rotation,
-            }])
+            let m: PoseStamped = cdr::decode(bytes, "geometry_msgs/PoseStamped")?;
+            let frame = m.header.frame_id.clone();
+            vec![stamped(&m.header, frame, m.pose)]
         }
         MessageKind::TfMessage => {
-            // A TransformStamped takes at least 4 + 4 + 4 + 4 + 7 · 8 bytes.
-            let n = r.sequence_len(72, "transforms")?;
-            let mut out = Vec::with_capacity(n);
-            for _ in 0..n {
-                let header = read_header(&mut r)?;
-                let child = r.string("child_frame_id")?;
-                let (translation, rotation) = read_pose(&mut r)?;
-                out.push(StampedPose {
-                    ns: header.stamp_ns,
-                    frame: child,
-                    translation,
-                    rotation,
-                });
-            }
-            Ok(out)
+            let m: TfMessage = cdr::decode(bytes, "tf2_msgs/TFMessage")?;
+            m.transforms
+                .into_iter()
+                .map(|t| stamped(&t.header, t.child_frame_id, t.transform))
+                .collect()
         }
-        MessageKind::PointCloud2 => Ok(vec![]),
-    }
+        MessageKind::PointCloud2 => vec![],
+    })
+}
+
+/// `nav_msgs/Odometry`, its nested messages flattened in wire order (every value a float64,
+/// so no padding moves).
+#[derive(Serialize)]
+struct Odometry<'a> {
+    header: &'a Header,
+    child_frame_id: &'a str,
+    pose: Pose,
+    pose_covariance: [[f64; 6]; 6],
+    /// `geometry_msgs/Twist`: linear, then angular velocity.
+    twist: [f64; 6],
+    twist_covariance: [[f64; 6]; 6],
 }
 
 /// `nav_msgs/Odometry` with zero covariance and twist.
 pub fn encode_odometry(header: &Header, pose: &StampedPose) -> Vec<u8> {
-    let mut w = CdrWriter::new(true);
-    write_header(&mut w, header);
-    w.string(&pose.frame);
-    for v in pose.translation.iter().chain(&pose.rotation) {
-        w.f64(*v);
-    }
-    for _ in 0..36 + 6 + 36 {
-        w.f64(0.0);
-    }
-    w.finish()
+    let odometry = Odometry {
+        header,
+        child_frame_id: &pose.frame,
+        pose: Pose {
+            position: pose.translation,
+            orientation: pose.rotation,
+        },
+        pose_covariance: [[0.0; 6]; 6],
+        twist: [0.0; 6],
+        twist_covariance: [[0.0; 6]; 6],
+    };
+    cdr::encode(&odometry, true)
 }
 
 const SEPARATOR: &str =
@@ -511,16 +515,18 @@ mod tests {
             vec![pose.clone()]
         );
         // A TFMessage with two transforms, big-endian.
-        let mut w = CdrWriter::new(false);
-        w.sequence_len(2);
-        for (child, x) in [("odom", 1.0), ("base_link", 2.0)] {
-            write_header(&mut w, &header);
-            w.string(child);
-            for v in [x, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
-                w.f64(v);
-            }
-        }
-        let tf = decode_poses(MessageKind::TfMessage, &w.finish()).unwrap();
+        let transforms = [("odom", 1.0), ("base_link", 2.0)]
+            .map(|(child, x)| TransformStamped {
+                header: header.clone(),
+                child_frame_id: child.into(),
+                transform: Pose {
+                    position: [x, 0.0, 0.0],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                },
+            })
+            .to_vec();
+        let bytes = cdr::encode(&TfMessage { transforms }, false);
+        let tf = decode_poses(MessageKind::TfMessage, &bytes).unwrap();
         assert_eq!(tf.len(), 2);
         assert_eq!(tf[1].frame, "base_link");
         assert_eq!(tf[1].translation, [2.0, 0.0, 0.0]);
