@@ -148,6 +148,22 @@ fn bad_csvs_name_the_file_and_the_cause() {
         e.contains("global_pose.csv") && e.contains("expected 13"),
         "{e}"
     );
+    // Errors name the line, blank lines included in the count.
+    let good = "5,1,0,0,0,0,1,0,0,0,0,1,0";
+    std::fs::write(
+        dir.path().join("global_pose.csv"),
+        format!("{good}\n\nx{good}\n"),
+    )
+    .unwrap();
+    let e = err_of(mulran::read_poses(dir.path()));
+    assert!(e.contains("line 3: timestamp `x5`"), "{e}");
+    std::fs::write(
+        dir.path().join("global_pose.csv"),
+        format!("{good}\n{}\n", good.replace(",1,0,0,0,0", ",inf,0,0,0,0")),
+    )
+    .unwrap();
+    let e = err_of(mulran::read_poses(dir.path()));
+    assert!(e.contains("line 2: pose value `inf`"), "{e}");
 }
 
 /// A tiny MulRan sequence: one scan with structure, one of pure ground, one outside the poses.

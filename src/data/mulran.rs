@@ -82,7 +82,9 @@ pub fn list_scans(seq_dir: &Path) -> Result<Vec<i64>> {
     Ok(out)
 }
 
-/// Reads `global_pose.csv`, sorted by time.
+/// Reads `global_pose.csv`, sorted by time. Split by hand rather than with the `csv` crate:
+/// the file has no header and a fixed 13 columns, and the crate's record positions skip blank
+/// lines, so the line numbers in its errors would be wrong.
 pub fn read_poses(seq_dir: &Path) -> Result<Vec<Pose>> {
     let path = seq_dir.join("global_pose.csv");
     let text = std::fs::read_to_string(&path).at(&path)?;
