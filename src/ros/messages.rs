@@ -533,6 +533,46 @@ mod tests {
         assert_eq!(tf[1].ns, pose.ns);
     }
 
+    proptest::proptest! {
+        /// Flipped bits and truncations of valid messages decode to errors or to some
+        /// message, never to a panic.
+        #[test]
+        fn corrupted_messages_never_panic(
+            flips in proptest::collection::vec((0usize..10_000, 0u8..8), 1..6),
+            cut in 0usize..10_000,
+        ) {
+            let data: Vec<u8> = (0..48).collect();
+            let fields = vec![
+                field("x", 0, datatype::FLOAT32),
+                field("y", 4, datatype::FLOAT32),
+                field("z", 8, datatype::FLOAT32),
+            ];
+            let cloud = cloud(fields, 12, &data, 4).encode(true);
+            let pose = StampedPose {
+                ns: 7,
+                frame: "base_link".into(),
+                translation: [1.0, 2.0, 3.0],
+                rotation: [0.0, 0.0, 0.0, 1.0],
+            };
+            let header = Header { stamp_ns: 7, frame_id: "map".into() };
+            let odometry = encode_odometry(&header, &pose);
+            for original in [cloud, odometry] {
+                let mut bytes = original.clone();
+                for (at, bit) in &flips {
+                    let n = bytes.len();
+                    bytes[at % n] ^= 1 << bit;
+                }
+                bytes.truncate(cut % (original.len() + 1));
+                if let Ok(msg) = PointCloud2::decode(&bytes) {
+                    let _ = msg.points();
+                }
+                for kind in [MessageKind::Odometry, MessageKind::PoseStamped, MessageKind::TfMessage] {
+                    let _ = decode_poses(kind, &bytes);
+                }
+            }
+        }
+    }
+
     #[test]
     fn schema_names_in_both_spellings() {
         assert_eq!(
