@@ -8,6 +8,7 @@
 //! it is switched off. A negative share means the gap grew without it.
 
 use super::figures::read_results;
+use super::report::mean_std;
 use super::transfer::TransferMatrix;
 use crate::error::{Error, Result};
 use std::fmt::Write as _;
@@ -21,6 +22,8 @@ pub struct LabelledMatrix {
     pub variant: String,
     pub backbone: String,
     pub matrix: TransferMatrix,
+    /// The median off-diagonal ratio of each seed's own matrix, in seed order.
+    pub seed_medians: Vec<f64>,
 }
 
 /// The comparison of `ccl compare-transfer`. The variant and backbone, where not given, are
@@ -104,12 +107,23 @@ pub fn load(dir: &Path, variant: Option<&str>, backbone: Option<&str>) -> Result
                 ),
             )
         })?;
+    let mut seeds: Vec<u64> = cells.iter().map(|c| c.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let seed_medians = seeds
+        .iter()
+        .filter_map(|s| {
+            let of_seed: Vec<_> = cells.iter().filter(|c| c.seed == *s).cloned().collect();
+            TransferMatrix::of(&of_seed, &variant, &backbone)?.median_ratio()
+        })
+        .collect();
     Ok(LabelledMatrix {
         folder: dir.to_path_buf(),
         benchmark,
         variant,
         backbone,
         matrix,
+        seed_medians,
     })
 }
 
@@ -118,6 +132,18 @@ fn switched_off(benchmark: &str) -> String {
     match benchmark.split_once(", without ") {
         Some((_, rest)) => rest.trim_end_matches(')').to_string(),
         None => "none".into(),
+    }
+}
+
+/// Mean ± std of per-seed values at two decimals.
+fn seed_spread(v: &[f64]) -> String {
+    match v {
+        [] => "–".into(),
+        [one] => format!("{one:.2}"),
+        _ => {
+            let (m, sd) = mean_std(v);
+            format!("{m:.2} ± {sd:.2}")
+        }
     }
 }
 
@@ -142,7 +168,7 @@ pub fn markdown(reference: &LabelledMatrix, ablated: &[LabelledMatrix]) -> Resul
     }
     let ref_median = reference.matrix.median_ratio().expect("checked by load");
     let mut s = format!(
-        "| switched off | in-domain R@1 ({}) | median off-diagonal ratio | mean ratio | cells ≤ 0.60 | untrained / in-domain (mean) | share of the drop it accounts for | seeds |\n|---|---|---|---|---|---|---|---|\n",
+        "| switched off | in-domain R@1 ({}) | median off-diagonal ratio | per-seed medians | mean ratio | cells ≤ 0.60 | untrained / in-domain (mean) | share of the drop it accounts for | seeds |\n|---|---|---|---|---|---|---|---|---|\n",
         reference.matrix.columns.join(", ")
     );
     for (i, m) in std::iter::once(reference).chain(ablated).enumerate() {
@@ -178,8 +204,9 @@ pub fn markdown(reference: &LabelledMatrix, ablated: &[LabelledMatrix]) -> Resul
         };
         let _ = writeln!(
             s,
-            "| {label} | {} | {median:.2} | {mean:.2} | {low} of {} | {untrained} | {share} | {} |",
+            "| {label} | {} | {median:.2} | {} | {mean:.2} | {low} of {} | {untrained} | {share} | {} |",
             diag.join(", "),
+            seed_spread(&m.seed_medians),
             ratios.len(),
             t.seeds
         );
@@ -208,6 +235,7 @@ mod tests {
             variant: "v".into(),
             backbone: "b".into(),
             matrix: m,
+            seed_medians: vec![0.7, 0.9],
         }
     }
 
@@ -233,12 +261,14 @@ mod tests {
         let md = markdown(&reference, &ablated).unwrap();
         assert!(
             md.contains(
-                "| (none: full benchmark) | 50.0, 50.0 | 0.80 | 0.80 | 0 of 2 | – | – | 3 |"
+                "| (none: full benchmark) | 50.0, 50.0 | 0.80 | 0.80 ± 0.14 | 0.80 | 0 of 2 | – | – | 3 |"
             ),
             "{md}"
         );
         assert!(
-            md.contains("| `frames` | 50.0, 50.0 | 0.90 | 0.90 | 0 of 2 | – | +50 % | 3 |"),
+            md.contains(
+                "| `frames` | 50.0, 50.0 | 0.90 | 0.80 ± 0.14 | 0.90 | 0 of 2 | – | +50 % | 3 |"
+            ),
             "{md}"
         );
     }
