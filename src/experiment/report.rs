@@ -178,11 +178,12 @@ impl CellResult {
     }
 }
 
-/// One grid point of a sweep: its recipe, each variant's validation mR@1 (mean, std over
-/// seeds) and the score it is ranked by.
+/// One grid point of a sweep: its recipe, each variant's validation mR@1 per seed and the
+/// score it is ranked by.
 pub struct SweepRow {
     pub recipe: Recipe,
-    pub per_variant: Vec<(f64, f64)>,
+    /// Each variant's validation mR@1, one value per finished seed.
+    pub per_variant: Vec<Vec<f64>>,
     pub score: f64,
 }
 
@@ -194,7 +195,7 @@ pub fn sweep_choice(exp: &Experiment, cells: &[CellResult], backbone: &str) -> V
     };
     let mut rows = vec![];
     for r in sweep.grid() {
-        let per_variant: Vec<Option<(f64, f64)>> = exp
+        let per_variant: Vec<Option<Vec<f64>>> = exp
             .variants
             .iter()
             .map(|v| {
@@ -204,14 +205,15 @@ pub fn sweep_choice(exp: &Experiment, cells: &[CellResult], backbone: &str) -> V
                     .filter(|c| c.variant == name && c.backbone == backbone)
                     .map(|c| c.mean_recall_at_1)
                     .collect();
-                (!scores.is_empty()).then(|| mean_std(&scores))
+                (!scores.is_empty()).then_some(scores)
             })
             .collect();
         // A grid point some variant has not finished is not a candidate yet.
         let Some(per_variant) = per_variant.into_iter().collect::<Option<Vec<_>>>() else {
             continue;
         };
-        let score = per_variant.iter().map(|m| m.0).sum::<f64>() / per_variant.len() as f64;
+        let score =
+            per_variant.iter().map(|v| mean_std(v).0).sum::<f64>() / per_variant.len() as f64;
         rows.push(SweepRow {
             recipe: r,
             per_variant,
@@ -238,11 +240,7 @@ fn sweep_table(exp: &Experiment, cells: &[CellResult]) -> String {
             "---|".repeat(names.len())
         );
         for (i, row) in rows.iter().enumerate() {
-            let cols: Vec<String> = row
-                .per_variant
-                .iter()
-                .map(|(m, sd)| format!("{m:.1} ± {sd:.1}"))
-                .collect();
+            let cols: Vec<String> = row.per_variant.iter().map(|v| mean_pm(v)).collect();
             s += &format!(
                 "| {} | {} | {:.1} | {} |\n",
                 recipe_label(&row.recipe),
