@@ -707,14 +707,8 @@ fn main() -> std::process::ExitCode {
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            // An error's own message may already end with its source's (I/O errors do).
-            let mut message = e.to_string();
-            for cause in e.chain().skip(1).map(|c| c.to_string()) {
-                if !message.ends_with(&cause) {
-                    message = format!("{message}: {cause}");
-                }
-            }
-            eprintln!("error: {message}");
+            let causes: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+            eprintln!("error: {}", causes.join(": "));
             std::process::ExitCode::FAILURE
         }
     }

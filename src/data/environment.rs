@@ -661,7 +661,7 @@ fn write_cache(path: &Path, clouds: &[Option<Cloud>]) -> Result<()> {
     })
     .or_else(|e| match &e {
         // A read-only dataset folder still loads; it is just not cached.
-        Error::Io { source, .. } if source.kind() == std::io::ErrorKind::PermissionDenied => Ok(()),
+        Error::Io { cause, .. } if cause.kind() == std::io::ErrorKind::PermissionDenied => Ok(()),
         _ => Err(e),
     })
 }

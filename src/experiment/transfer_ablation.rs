@@ -41,13 +41,12 @@ pub fn compare(
         variant,
         backbone,
     )?;
-    let (v, b) = (Some(first.variant.as_str()), Some(first.backbone.as_str()));
-    let reference = load(reference, v, b)?;
-    let mut rows = vec![];
+    let (v, b) = (first.variant.clone(), first.backbone.clone());
+    let reference = load(reference, Some(&v), Some(&b))?;
+    let mut rows = vec![first];
     for d in &ablated[1..] {
-        rows.push(load(d, v, b)?);
+        rows.push(load(d, Some(&v), Some(&b))?);
     }
-    rows.insert(0, first);
     markdown(&reference, &rows)
 }
 
@@ -56,8 +55,7 @@ pub fn compare(
 pub fn load(dir: &Path, variant: Option<&str>, backbone: Option<&str>) -> Result<LabelledMatrix> {
     let path = dir.join("results.json");
     let (_, benchmark, cells) = read_results(dir)?;
-    let pick = |what: &str, given: Option<&str>, all: Vec<&str>| -> Result<String> {
-        let mut names = all;
+    let pick = |what: &str, given: Option<&str>, mut names: Vec<&str>| -> Result<String> {
         names.sort_unstable();
         names.dedup();
         match given {
@@ -150,7 +148,7 @@ fn seed_spread(v: &[f64]) -> String {
 /// The reference's drop that disappears in `m`, in % of the reference's drop.
 pub fn share_of_drop(reference: f64, m: f64) -> Option<f64> {
     let drop = 1.0 - reference;
-    (drop > 0.0).then(|| 100.0 * ((1.0 - reference) - (1.0 - m)) / drop)
+    (drop > 0.0).then(|| 100.0 * (m - reference) / drop)
 }
 
 /// The comparison table, reference first, as Markdown.

@@ -21,21 +21,20 @@ pub struct CdrError {
 /// fields of `T` are ignored, so a struct may declare only a prefix of a message.
 pub fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8], what: &'static str) -> Result<T, CdrError> {
     let error = |message: String| CdrError { what, message };
-    let Some((header, body)) = bytes.split_at_checked(4) else {
+    let Some((header, body)) = bytes.split_first_chunk::<4>() else {
         return Err(error(format!(
             "{} bytes, shorter than the 4-byte encapsulation header",
             bytes.len()
         )));
     };
     let decoded = match header {
-        [0, 1, ..] => cdr_encoding::from_bytes::<T, LittleEndian>(body),
-        [0, 0, ..] => cdr_encoding::from_bytes::<T, BigEndian>(body),
-        [a, b, ..] => {
+        [0, 1, _, _] => cdr_encoding::from_bytes::<T, LittleEndian>(body),
+        [0, 0, _, _] => cdr_encoding::from_bytes::<T, BigEndian>(body),
+        [a, b, _, _] => {
             return Err(error(format!(
                 "encapsulation {a:02x} {b:02x} is not plain CDR (00 00 big-endian or 00 01 little-endian)"
             )))
         }
-        _ => unreachable!("split at 4 bytes"),
     };
     decoded.map(|(v, _)| v).map_err(|e| error(e.to_string()))
 }

@@ -279,9 +279,9 @@ pub struct TfMessage {
     pub transforms: Vec<TransformStamped>,
 }
 
-fn stamped(header: &Header, frame: String, pose: Pose) -> StampedPose {
+fn stamped(ns: i64, frame: String, pose: Pose) -> StampedPose {
     StampedPose {
-        ns: header.stamp_ns,
+        ns,
         frame,
         translation: pose.position,
         rotation: pose.orientation,
@@ -294,18 +294,17 @@ pub fn decode_poses(kind: MessageKind, bytes: &[u8]) -> Result<Vec<StampedPose>,
     Ok(match kind {
         MessageKind::Odometry => {
             let m: OdometryPose = cdr::decode(bytes, "nav_msgs/Odometry")?;
-            vec![stamped(&m.header, m.child_frame_id, m.pose)]
+            vec![stamped(m.header.stamp_ns, m.child_frame_id, m.pose)]
         }
         MessageKind::PoseStamped => {
             let m: PoseStamped = cdr::decode(bytes, "geometry_msgs/PoseStamped")?;
-            let frame = m.header.frame_id.clone();
-            vec![stamped(&m.header, frame, m.pose)]
+            vec![stamped(m.header.stamp_ns, m.header.frame_id, m.pose)]
         }
         MessageKind::TfMessage => {
             let m: TfMessage = cdr::decode(bytes, "tf2_msgs/TFMessage")?;
             m.transforms
                 .into_iter()
-                .map(|t| stamped(&t.header, t.child_frame_id, t.transform))
+                .map(|t| stamped(t.header.stamp_ns, t.child_frame_id, t.transform))
                 .collect()
         }
         MessageKind::PointCloud2 => vec![],
