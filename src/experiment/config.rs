@@ -53,6 +53,10 @@ pub struct Variant {
 
 /// The learning rate and epochs a backbone (or a sweep's grid point) trains with, over the
 /// experiment's `[training]`.
+///
+/// In `[recipe.<backbone>]` an objective swept on its own carries its own recipe, over the
+/// backbone's (`[recipe.minkloc3d-small.contrastive]`): the rate that suits a loss is not the
+/// rate that suits another one on the same network.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Recipe {
@@ -64,10 +68,17 @@ pub struct Recipe {
     /// Epochs of every later step.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub continual_epochs: Option<usize>,
+    /// The triplet loss's own recipe on this backbone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub triplet: Option<Box<Recipe>>,
+    /// The contrastive objective's own recipe on this backbone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contrastive: Option<Box<Recipe>>,
 }
 
 impl Recipe {
-    pub fn apply(&self, t: &mut TrainingConfig) {
+    /// This recipe's settings, then those of `objective`'s own recipe where it has one.
+    pub fn apply(&self, objective: Objective, t: &mut TrainingConfig) {
         if let Some(lr) = self.learning_rate {
             t.optimizer.learning_rate = lr;
         }
@@ -77,10 +88,38 @@ impl Recipe {
         if let Some(e) = self.continual_epochs {
             t.continual_epochs = Some(e);
         }
+        if let Some(own) = self.for_objective(objective) {
+            own.apply(objective, t);
+        }
+    }
+
+    fn for_objective(&self, objective: Objective) -> Option<&Recipe> {
+        match objective {
+            Objective::Triplet => self.triplet.as_deref(),
+            Objective::Contrastive => self.contrastive.as_deref(),
+        }
     }
 
     pub fn is_empty(&self) -> bool {
         *self == Recipe::default()
+    }
+
+    /// An objective's recipe holds learning rate and epochs only.
+    fn validate_objectives(&self) -> std::result::Result<(), String> {
+        for (name, own) in [
+            ("triplet", &self.triplet),
+            ("contrastive", &self.contrastive),
+        ] {
+            if own
+                .as_deref()
+                .is_some_and(|r| r.triplet.is_some() || r.contrastive.is_some())
+            {
+                return Err(format!(
+                    "`{name}`: an objective's recipe sets `learning_rate`, `epochs` and `continual_epochs` only"
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -103,6 +142,7 @@ impl Sweep {
                     learning_rate: Some(lr),
                     epochs: Some(e),
                     continual_epochs: Some(e),
+                    ..Recipe::default()
                 })
             })
             .collect()
@@ -128,7 +168,7 @@ impl Variant {
     /// The experiment's training settings with this variant's overrides applied.
     pub fn training(&self, base: &TrainingConfig) -> TrainingConfig {
         let mut t = base.clone();
-        self.recipe.apply(&mut t);
+        self.recipe.apply(self.objective, &mut t);
         if let Some(m) = self.momentum {
             t.contrastive.momentum = m;
         }
@@ -285,12 +325,12 @@ impl Experiment {
             .collect()
     }
 
-    /// A variant's training settings on `backbone`: `[training]`, the backbone's recipe, then
-    /// the variant's own overrides.
+    /// A variant's training settings on `backbone`: `[training]`, the backbone's recipe (and
+    /// its objective's recipe there), then the variant's own overrides.
     pub fn training_for(&self, variant: &Variant, backbone: &str) -> TrainingConfig {
         let mut base = self.training.clone();
         if let Some(r) = self.recipe.get(backbone) {
-            r.apply(&mut base);
+            r.apply(variant.objective, &mut base);
         }
         variant.training(&base)
     }
@@ -318,6 +358,10 @@ impl Experiment {
             return Err(format!(
                 "[recipe.{b}]: not one of the experiment's backbones"
             ));
+        }
+        for (b, r) in &self.recipe {
+            r.validate_objectives()
+                .map_err(|m| format!("[recipe.{b}]: {m}"))?;
         }
         if let Some(sweep) = &self.sweep {
             if sweep.learning_rate.is_empty() || sweep.epochs.is_empty() {
@@ -420,5 +464,74 @@ mod tests {
             !plain.contains("momentum") && !plain.contains("negatives"),
             "{plain}"
         );
+    }
+
+    const TWO_OBJECTIVES: &str = r#"
+name = "x"
+preset = "smoke"
+backbones = ["pointnetvlad-small", "minkloc3d-small"]
+[training]
+epochs = 4
+[training.optimizer]
+kind = "adam"
+learning_rate = 1e-3
+weight_decay = 0.0
+[recipe.minkloc3d-small]
+learning_rate = 1e-3
+epochs = 8
+continual_epochs = 8
+[recipe.minkloc3d-small.contrastive]
+learning_rate = 3e-5
+[[variant]]
+name = "a"
+objective = "triplet"
+[[variant]]
+name = "b"
+objective = "contrastive"
+"#;
+
+    #[test]
+    fn an_objectives_recipe_applies_to_its_variants_only_over_the_backbones() {
+        let e: Experiment = toml::from_str(TWO_OBJECTIVES).unwrap();
+        e.validate().unwrap();
+        let (a, b) = (&e.variants[0], &e.variants[1]);
+        let lr = |v, backbone| e.training_for(v, backbone).optimizer.learning_rate;
+        assert_eq!(lr(a, "minkloc3d-small"), 1e-3);
+        assert_eq!(lr(b, "minkloc3d-small"), 3e-5);
+        // The objective's recipe keeps the backbone's epochs.
+        let t = e.training_for(b, "minkloc3d-small");
+        assert_eq!((t.epochs, t.continual_epochs), (8, Some(8)));
+        // Another backbone is untouched.
+        assert_eq!(lr(b, "pointnetvlad-small"), 1e-3);
+        assert_eq!(e.training_for(b, "pointnetvlad-small").epochs, 4);
+        // A sweep's grid point still wins over both.
+        let mut swept = b.clone();
+        swept.recipe.learning_rate = Some(1e-4);
+        assert_eq!(
+            e.training_for(&swept, "minkloc3d-small")
+                .optimizer
+                .learning_rate,
+            1e-4
+        );
+    }
+
+    #[test]
+    fn an_objectives_recipe_is_learning_rate_and_epochs_only() {
+        let nested = TWO_OBJECTIVES.replace(
+            "[[variant]]\nname = \"a\"",
+            "[recipe.minkloc3d-small.contrastive.triplet]\nepochs = 2\n[[variant]]\nname = \"a\"",
+        );
+        let e: Experiment = toml::from_str(&nested).unwrap();
+        let err = e.validate().unwrap_err();
+        assert!(
+            err.starts_with("[recipe.minkloc3d-small]: `contrastive`"),
+            "{err}"
+        );
+        let unknown = TWO_OBJECTIVES.replace(
+            "[recipe.minkloc3d-small.contrastive]",
+            "[recipe.minkloc3d-small.joint]",
+        );
+        let err = toml::from_str::<Experiment>(&unknown).unwrap_err();
+        assert!(err.message().contains("unknown field `joint`"), "{err}");
     }
 }
