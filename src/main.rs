@@ -106,6 +106,9 @@ enum Command {
         /// Run only this seed of the experiment (repeatable).
         #[arg(long = "seed")]
         seeds: Vec<u64>,
+        /// Run only this variant of the experiment, by its name in the file (repeatable).
+        #[arg(long = "variant")]
+        variants: Vec<String>,
     },
     /// Regenerate every table and figure of a results folder (no retraining).
     Report {
@@ -598,10 +601,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             backbones,
             seeds,
+            variants,
         } => {
             let opts = RunOptions {
                 backbones,
                 seeds,
+                variants,
                 preset,
                 protocol,
                 backend: BackendKind::resolve(backend)?,

@@ -23,6 +23,7 @@ fn options(tmp: &Path, out: &str) -> RunOptions {
         progress: false,
         backbones: vec![],
         seeds: vec![],
+        variants: vec![],
     }
 }
 
@@ -38,6 +39,19 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     let (out, cells) = run(&smoke_experiment(), &opts).unwrap();
     let names: Vec<&str> = cells.iter().map(|c| c.variant.as_str()).collect();
     assert_eq!(names, ["a", "lifelongpr", "e", "joint"]);
+    // --variant runs only the variants named (here copied from the folder just made).
+    let mut only_e = options(tmp.path(), "only-e");
+    only_e.variants = vec!["e".into()];
+    let (_, picked) = run(&smoke_experiment(), &only_e).unwrap();
+    assert_eq!(picked.len(), 1);
+    assert_eq!(picked[0].variant, "e");
+    assert_eq!(picked[0].recall_matrix, cells[2].recall_matrix);
+    only_e.variants = vec!["f".into()];
+    let e = run(&smoke_experiment(), &only_e).unwrap_err().to_string();
+    assert!(
+        e.contains("--variant f: not one of the experiment's variants (a, lifelongpr, e, joint)"),
+        "{e}"
+    );
     for c in &cells {
         assert_eq!(c.environments, ["oxford", "dcc", "riverside", "inhouse"]);
         assert_eq!(

@@ -200,6 +200,15 @@ impl Variant {
         }
     }
 
+    /// The name the experiment file gives this variant (a sweep's cell appends its grid point).
+    pub fn file_name(&self) -> &str {
+        if self.recipe.is_empty() {
+            return &self.name;
+        }
+        let point = format!(" {}", recipe_label(&self.recipe));
+        self.name.strip_suffix(point.as_str()).unwrap_or(&self.name)
+    }
+
     /// The parts of the learner this variant declares.
     pub fn strategy(&self) -> Strategy {
         Strategy {
@@ -533,5 +542,31 @@ objective = "contrastive"
         );
         let err = toml::from_str::<Experiment>(&unknown).unwrap_err();
         assert!(err.message().contains("unknown field `joint`"), "{err}");
+    }
+
+    #[test]
+    fn a_sweeps_cells_keep_their_variants_file_name() {
+        let mut e: Experiment = toml::from_str(TWO_OBJECTIVES).unwrap();
+        e.recipe.clear();
+        e.sweep = Some(Sweep {
+            learning_rate: vec![1e-4, 1e-3],
+            epochs: vec![4],
+        });
+        e.validate().unwrap();
+        let cells = e.cell_variants();
+        let names: Vec<(&str, &str)> = cells
+            .iter()
+            .map(|v| (v.name.as_str(), v.file_name()))
+            .collect();
+        assert_eq!(
+            names,
+            [
+                ("a lr=1e-4,epochs=4", "a"),
+                ("a lr=1e-3,epochs=4", "a"),
+                ("b lr=1e-4,epochs=4", "b"),
+                ("b lr=1e-3,epochs=4", "b"),
+            ]
+        );
+        assert_eq!(e.variants[0].file_name(), "a");
     }
 }

@@ -46,6 +46,9 @@ pub struct RunOptions {
     pub backbones: Vec<String>,
     /// Run only these of the experiment's seeds (all when empty).
     pub seeds: Vec<u64>,
+    /// Run only these of the experiment's variants, by their names in the file (all when
+    /// empty; a sweep's variant at every grid point).
+    pub variants: Vec<String>,
 }
 
 /// The recall row written after each finished step of a cell.
@@ -148,15 +151,31 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
             ),
         ));
     }
-    // Cells left out by --backbone / --seed are not trained; their finished cells still count.
-    // Without --backbone, the optional (slow) backbones are not trained either.
-    let selected = |b: &str, seed: u64| {
+    if let Some(v) = opts
+        .variants
+        .iter()
+        .find(|v| !exp.variants.iter().any(|e| &e.name == *v))
+    {
+        let names: Vec<&str> = exp.variants.iter().map(|v| v.name.as_str()).collect();
+        return Err(Error::config(
+            experiment,
+            format!(
+                "--variant {v}: not one of the experiment's variants ({})",
+                names.join(", ")
+            ),
+        ));
+    }
+    // Cells left out by --backbone / --seed / --variant are not trained; their finished cells
+    // still count. Without --backbone, the optional (slow) backbones are not trained either.
+    let selected = |variant: &Variant, b: &str, seed: u64| {
         let named = if opts.backbones.is_empty() {
             exp.backbones.iter().any(|s| s == b)
         } else {
             opts.backbones.iter().any(|s| s == b)
         };
-        named && (opts.seeds.is_empty() || opts.seeds.contains(&seed))
+        named
+            && (opts.seeds.is_empty() || opts.seeds.contains(&seed))
+            && (opts.variants.is_empty() || opts.variants.iter().any(|v| v == variant.file_name()))
     };
     let protocol_path = resolve_protocol(&exp, opts)?;
     let protocol = Protocol::load(&protocol_path)?;
@@ -266,7 +285,7 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                             backend: opts.backend,
                         }),
                     };
-                    if selected(name, seed) {
+                    if selected(variant, name, seed) {
                         cells.push(run_cell(&ctx)?);
                         write_reports(&out, &exp, &benchmark, &cells)?;
                     } else if let Some(cell) = finished_cell(&ctx) {
