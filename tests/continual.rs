@@ -512,16 +512,28 @@ fn assert_agree(results: &[(BackendKind, Vec<f64>, Vec<f64>)], tolerance: f64) {
     }
 }
 
+/// A check that fails in the child process fails the test.
+#[test]
+#[should_panic(expected = "failed in its child process")]
+fn a_check_failing_in_an_isolated_child_fails_the_test() {
+    common::isolated(
+        "a_check_failing_in_an_isolated_child_fails_the_test",
+        || panic!("the child's check fails"),
+    );
+}
+
 /// CCL's continual step: the key pass, the pool, the teacher and both losses all take part.
 #[test]
 fn backends_agree_on_a_ccl_step() {
-    let results = step_on_every_backend(
-        "ccl",
-        &encoder(&flex(), 6),
-        config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),
-    );
-    assert_eq!(results.len(), backends().len());
-    assert_agree(&results, 1e-3);
+    common::isolated("backends_agree_on_a_ccl_step", || {
+        let results = step_on_every_backend(
+            "ccl",
+            &encoder(&flex(), 6),
+            config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),
+        );
+        assert_eq!(results.len(), backends().len());
+        assert_agree(&results, 1e-3);
+    });
 }
 
 /// LifelongPR's continual step: the prompt's stage (backbone frozen), then the backbone's
@@ -531,17 +543,19 @@ fn backends_agree_on_a_ccl_step() {
 /// so a gradient that is zero up to rounding moves its weight a whole step one way or the other.
 #[test]
 fn backends_agree_on_a_lifelongpr_step() {
-    let device = flex();
-    let mut reference = encoder_without_head(&device, 6);
-    reference.prompt = Some(ccl::model::prompt::Prompt::new(3, &device));
-    let config = toml::from_str(
-        "epochs = 1\npairs_per_batch = 4\naugment = false\n[optimizer]\nkind = \"sgd\"\nlearning_rate = 0.01\n[prompt]\ndropout = 0.0",
-    )
-    .unwrap();
-    let results = step_on_every_backend("lifelongpr", &reference, config);
-    assert_eq!(results[0].1.len(), 2, "one batch in each stage");
-    // 1e-3, as for CCL's step: the reference weights come from the shared device RNG, so
-    // beside other tests they vary, and for some draws the backends differed by 1.2e-4
-    // relative (the second batch's KD term, wgpu 0.0889886 vs flex 0.0889993).
-    assert_agree(&results, 1e-3);
+    common::isolated("backends_agree_on_a_lifelongpr_step", || {
+        let device = flex();
+        let mut reference = encoder_without_head(&device, 6);
+        reference.prompt = Some(ccl::model::prompt::Prompt::new(3, &device));
+        let config = toml::from_str(
+            "epochs = 1\npairs_per_batch = 4\naugment = false\n[optimizer]\nkind = \"sgd\"\nlearning_rate = 0.01\n[prompt]\ndropout = 0.0",
+        )
+        .unwrap();
+        let results = step_on_every_backend("lifelongpr", &reference, config);
+        assert_eq!(results[0].1.len(), 2, "one batch in each stage");
+        // 1e-3, as for CCL's step: the reference weights come from the shared device RNG, so
+        // beside other tests they vary, and for some draws the backends differed by 1.2e-4
+        // relative (the second batch's KD term, wgpu 0.0889886 vs flex 0.0889993).
+        assert_agree(&results, 1e-3);
+    });
 }

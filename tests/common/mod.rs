@@ -76,6 +76,39 @@ pub fn ccl(args: &[&str]) -> (i32, String, String) {
     )
 }
 
+/// Runs `body` in a child process of this test binary (the test `name`, matched exactly), which
+/// leaves with `_exit` as soon as `body` returns. A process that has run wgpu on Mesa's
+/// software Vulkan driver can crash while it exits, after every check has passed: the driver's
+/// exit handlers race the GPU runtime, a global that is never dropped. A test that uses wgpu
+/// wraps its body in this, so such a crash ends a child that has already reported, not the
+/// test binary.
+pub fn isolated(name: &str, body: impl FnOnce()) {
+    const CHILD: &str = "CCL_ISOLATED_TEST";
+    if std::env::var_os(CHILD).is_some() {
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(body));
+        use std::io::Write;
+        if outcome.is_ok() {
+            println!("{CHILD}: {name} passed");
+        }
+        let _ = std::io::stdout().flush();
+        let _ = std::io::stderr().flush();
+        // SAFETY: ends the process at once, running no exit handler; nothing is left to flush.
+        unsafe { libc::_exit(i32::from(outcome.is_err())) }
+    }
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([name, "--exact", "--nocapture", "--test-threads=1"])
+        .env(CHILD, "1")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains(&format!("{CHILD}: {name} passed")),
+        "{name} failed in its child process ({}):\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// Backends to compare: flex and ndarray always; wgpu when it has an adapter, and always in CI
 /// (where `.ci/run` installs the software Vulkan driver), so a missing driver fails the test.
 pub fn backends() -> Vec<ccl::backend::BackendKind> {
