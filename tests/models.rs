@@ -211,11 +211,7 @@ fn backends_agree_on_descriptors_and_a_training_step() {
         }
         let (_, d0, l0) = &outputs[0];
         for (kind, d, l) in &outputs[1..] {
-            let worst = d0
-                .iter()
-                .zip(d)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
+            let worst = common::max_abs_diff(d0, d);
             assert!(worst < 1e-4, "{kind:?}: descriptors differ by {worst}");
             assert!(
                 (l0 - l).abs() < 1e-4 * l0.abs().max(1.0),

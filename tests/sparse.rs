@@ -109,11 +109,7 @@ struct Compared {
 
 fn assert_close(a: &[f32], b: &[f32], what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
-    let worst = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
+    let worst = common::max_abs_diff(a, b);
     assert!(worst < 1e-4, "{what}: differs by {worst}");
 }
 
@@ -385,11 +381,7 @@ fn backends_agree_on_a_minkloc3d_forward() {
             outputs.push((kind, values(model.valid().forward(x))));
         }
         for (kind, v) in &outputs[1..] {
-            let worst = v
-                .iter()
-                .zip(&outputs[0].1)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
+            let worst = common::max_abs_diff(v, &outputs[0].1);
             assert!(worst < 1e-4, "{kind:?}: differs from flex by {worst}");
         }
     });

@@ -129,42 +129,50 @@ impl Log {
     }
 }
 
+/// Refuses the first value of `--<flag>` that is not one of the experiment's (`listed` is how
+/// the error names the experiment's values).
+fn only_known<T: PartialEq + std::fmt::Display>(
+    experiment: &Path,
+    flag: &str,
+    asked: &[T],
+    known: &[T],
+    listed: String,
+) -> Result<()> {
+    match asked.iter().find(|a| !known.contains(a)) {
+        Some(a) => Err(Error::config(
+            experiment,
+            format!("--{flag} {a}: not one of the experiment's {flag}s ({listed})"),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Runs (or resumes) an experiment; returns its output folder and cells.
 pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellResult>)> {
     let exp = Experiment::load(experiment)?;
     let all_backbones = exp.all_backbones();
-    if let Some(b) = opts.backbones.iter().find(|b| !all_backbones.contains(b)) {
-        return Err(Error::config(
-            experiment,
-            format!(
-                "--backbone {b}: not one of the experiment's backbones ({})",
-                all_backbones.join(", ")
-            ),
-        ));
-    }
-    if let Some(s) = opts.seeds.iter().find(|s| !exp.seeds.contains(s)) {
-        return Err(Error::config(
-            experiment,
-            format!(
-                "--seed {s}: not one of the experiment's seeds ({:?})",
-                exp.seeds
-            ),
-        ));
-    }
-    if let Some(v) = opts
-        .variants
-        .iter()
-        .find(|v| !exp.variants.iter().any(|e| &e.name == *v))
-    {
-        let names: Vec<&str> = exp.variants.iter().map(|v| v.name.as_str()).collect();
-        return Err(Error::config(
-            experiment,
-            format!(
-                "--variant {v}: not one of the experiment's variants ({})",
-                names.join(", ")
-            ),
-        ));
-    }
+    let variant_names: Vec<String> = exp.variants.iter().map(|v| v.name.clone()).collect();
+    only_known(
+        experiment,
+        "backbone",
+        &opts.backbones,
+        &all_backbones,
+        all_backbones.join(", "),
+    )?;
+    only_known(
+        experiment,
+        "seed",
+        &opts.seeds,
+        &exp.seeds,
+        format!("{:?}", exp.seeds),
+    )?;
+    only_known(
+        experiment,
+        "variant",
+        &opts.variants,
+        &variant_names,
+        variant_names.join(", "),
+    )?;
     // Cells left out by --backbone / --seed / --variant are not trained; their finished cells
     // still count. Without --backbone, the optional (slow) backbones are not trained either.
     let selected = |variant: &Variant, b: &str, seed: u64| {

@@ -109,6 +109,14 @@ pub fn isolated(name: &str, body: impl FnOnce()) {
     );
 }
 
+/// The largest absolute difference between two equally long value lists.
+pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
+}
+
 /// Backends to compare: flex and ndarray always; wgpu when it has an adapter, and always in CI
 /// (where `.ci/run` installs the software Vulkan driver), so a missing driver fails the test.
 pub fn backends() -> Vec<ccl::backend::BackendKind> {
