@@ -173,16 +173,20 @@ fn toy_config() -> TrainingConfig {
     .unwrap()
 }
 
+/// In a child process of its own: the device's random generator is one per process, and a test
+/// running beside this one would draw from it between the two runs.
 #[test]
 fn same_seed_same_loss_sequence() {
-    let (set, tuples) = toy_set(40);
-    let data = TrainingSet::single("toy", &set, &tuples);
-    let device = flex().autodiff();
-    let run = || fine_tune(small(&device), &device, &data, &toy_config(), 1024, 11).losses;
-    let (a, b) = (run(), run());
-    assert!(a.len() >= 4);
-    assert_eq!(a, b);
-    assert!(a.iter().all(|l| l.is_finite()));
+    common::isolated("same_seed_same_loss_sequence", || {
+        let (set, tuples) = toy_set(40);
+        let data = TrainingSet::single("toy", &set, &tuples);
+        let device = flex().autodiff();
+        let run = || fine_tune(small(&device), &device, &data, &toy_config(), 1024, 11).losses;
+        let (a, b) = (run(), run());
+        assert!(a.len() >= 4);
+        assert_eq!(a, b);
+        assert!(a.iter().all(|l| l.is_finite()));
+    });
 }
 
 #[test]

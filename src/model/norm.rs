@@ -591,7 +591,10 @@ mod tests {
     use super::*;
     use burn::module::{Module, Param};
     use burn::nn::BatchNormConfig;
-    use burn::tensor::{Device, Distribution};
+    use burn::tensor::{Device, TensorData};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal, Uniform};
 
     fn assert_close(a: Tensor<1>, b: Tensor<1>, what: &str) {
         let (a, b) = (
@@ -607,26 +610,33 @@ mod tests {
         }
     }
 
+    /// Values drawn from a local generator: the device's generator is one per process, and
+    /// tests running beside this one would draw from it between the two paths' runs.
+    fn random<const D: usize>(
+        rng: &mut ChaCha8Rng,
+        shape: [usize; D],
+        distribution: impl Distribution<f32>,
+        device: &Device,
+    ) -> Tensor<D> {
+        let n = shape.iter().product();
+        let values: Vec<f32> = (0..n).map(|_| distribution.sample(rng)).collect();
+        Tensor::from_data(TensorData::new(values, shape), device)
+    }
+
     /// Output, input gradient, gamma and beta gradients and running statistics after one
     /// training step, then the inference output, for the fused or the composed path.
     fn run<const D: usize>(shape: [usize; D], activate: bool, fuse: bool) -> Vec<Tensor<1>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
         let device = Device::flex();
-        device.seed(3);
         let train = device.clone().autodiff();
         let channels = shape[1];
         let mut bn = BatchNormConfig::new(channels).init(&train);
-        bn.gamma = Param::from_tensor(Tensor::random(
-            [channels],
-            Distribution::Uniform(-1.5, 1.5),
-            &train,
-        ));
-        bn.beta = Param::from_tensor(Tensor::random(
-            [channels],
-            Distribution::Normal(0.0, 0.5),
-            &train,
-        ));
-        let x = Tensor::<D>::random(shape, Distribution::Normal(0.7, 2.0), &device);
-        let weights = Tensor::<D>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+        let uniform = Uniform::new(-1.5, 1.5);
+        bn.gamma = Param::from_tensor(random(&mut rng, [channels], uniform, &train));
+        let normal = |mean, std| Normal::new(mean, std).unwrap();
+        bn.beta = Param::from_tensor(random(&mut rng, [channels], normal(0.0, 0.5), &train));
+        let x = random(&mut rng, shape, normal(0.7, 2.0), &device);
+        let weights = random(&mut rng, shape, normal(0.0, 1.0), &device);
         let xt = Tensor::<D>::from_inner(x.clone()).require_grad();
         let norm = |bn: &BatchNorm, x| {
             if fuse {
