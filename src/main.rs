@@ -639,8 +639,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 print!("{}", ccl::model::summary::table(&model));
             }
             ModelCommand::List => {
+                let width = ccl::model::REGISTRY.iter().map(|e| e.name.len()).max();
                 for e in ccl::model::REGISTRY {
-                    println!("{:<20} {}", e.name, e.description);
+                    println!("{:<w$} {}", e.name, e.description, w = width.unwrap_or(0));
                 }
             }
         },

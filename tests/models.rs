@@ -14,6 +14,8 @@ use ccl::learn::learner::{init_backbone, ContinualLearner, TrainLog};
 use ccl::learn::strategy::Strategy;
 use ccl::learn::triplet::batch_hard_triplet;
 use ccl::model::encoder::Encoder;
+use ccl::model::pointnet::TNet;
+use ccl::model::pointnetvlad::PointNetVladConfig;
 use ccl::model::{backbone, checkpoint, head::ProjectionHead, Backbone};
 use common::{backends, matrix, toy_scans, vector_case};
 use rand::{Rng, SeedableRng};
@@ -105,6 +107,21 @@ fn shapes_and_permutation_invariance() {
     for (x, y) in values(out).iter().zip(values(again)) {
         assert!((x - y).abs() < 1e-4, "{x} vs {y}");
     }
+}
+
+/// The architecture probe is the demo network with both T-Nets taken out, nothing else.
+#[test]
+fn the_probe_without_t_nets_is_the_small_network_less_both_t_nets() {
+    let device = flex();
+    let config = PointNetVladConfig::small();
+    let tnet = |k| TNet::new(k, &config.tnet_points, &config.tnet_fc, &device).num_params();
+    let whole = small(&device).num_params();
+    let probe = (backbone("pointnetvlad-small-no-tnet").unwrap().build)(&device);
+    assert_eq!(probe.num_params(), whole - tnet(3) - tnet(config.mlp1[1]));
+    let data = random_clouds(2, 1024, 4);
+    let out = values(probe.valid().forward(tensor3(&data, 2, 1024, &device)));
+    assert_eq!(out.len(), 2 * 256);
+    assert!(out.iter().all(|v| v.is_finite()));
 }
 
 #[test]

@@ -22,6 +22,8 @@ pub struct PointNetVladConfig {
     pub mlp2: [usize; 3],
     pub clusters: usize,
     pub output: usize,
+    /// The input and feature T-Nets; without them both transforms are the identity.
+    pub transforms: bool,
 }
 
 impl PointNetVladConfig {
@@ -35,6 +37,7 @@ impl PointNetVladConfig {
             mlp2: [64, 128, 1024],
             clusters: 64,
             output: 256,
+            transforms: true,
         }
     }
 
@@ -50,15 +53,30 @@ impl PointNetVladConfig {
             mlp2: [16, 32, 256],
             clusters: 16,
             output: 256,
+            transforms: true,
+        }
+    }
+
+    /// The demo-size network without its T-Nets: the points and their features enter the
+    /// shared MLPs untransformed. An architecture probe: does the rest of the network learn
+    /// where the whole one does not?
+    pub fn small_without_transforms() -> PointNetVladConfig {
+        PointNetVladConfig {
+            transforms: false,
+            ..PointNetVladConfig::small()
         }
     }
 
     pub fn init(&self, device: &Device) -> PointNetVlad {
         let f = self.mlp1[1];
         PointNetVlad {
-            input_transform: TNet::new(3, &self.tnet_points, &self.tnet_fc, device),
+            input_transform: self
+                .transforms
+                .then(|| TNet::new(3, &self.tnet_points, &self.tnet_fc, device)),
             mlp1: SharedMlp::new(&[3, self.mlp1[0], self.mlp1[1]], device),
-            feature_transform: TNet::new(f, &self.tnet_points, &self.tnet_fc, device),
+            feature_transform: self
+                .transforms
+                .then(|| TNet::new(f, &self.tnet_points, &self.tnet_fc, device)),
             mlp2: SharedMlp::new(&[f, self.mlp2[0], self.mlp2[1], self.mlp2[2]], device),
             vlad: NetVlad::new(self.mlp2[2], self.clusters, self.output, device),
         }
@@ -67,9 +85,9 @@ impl PointNetVladConfig {
 
 #[derive(Module, Debug)]
 pub struct PointNetVlad {
-    input_transform: TNet,
+    input_transform: Option<TNet>,
     mlp1: SharedMlp,
-    feature_transform: TNet,
+    feature_transform: Option<TNet>,
     mlp2: SharedMlp,
     vlad: NetVlad,
 }
@@ -83,16 +101,22 @@ impl PointNetVlad {
     /// The input seam: a prompt [B, N, 3] is added to the transformed points before the first
     /// point convolution.
     pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
-        let x = clouds.swap_dims(1, 2); // [B, 3, N]
-        let t = self.input_transform.forward(x.clone()); // [B, 3, 3]
-        let mut x = t.swap_dims(1, 2).matmul(x); // [B, 3, N]
-        if let Some(p) = prompt {
-            x = x + p.swap_dims(1, 2);
-        }
+        let x = transform(&self.input_transform, clouds.swap_dims(1, 2)); // [B, 3, N]
+        let x = match prompt {
+            Some(p) => x + p.swap_dims(1, 2),
+            None => x,
+        };
         let x = self.mlp1.forward(x); // [B, 64, N]
-        let t = self.feature_transform.forward(x.clone()); // [B, 64, 64]
-        let x = t.swap_dims(1, 2).matmul(x); // [B, 64, N]
+        let x = transform(&self.feature_transform, x); // [B, 64, N]
         let x = self.mlp2.forward(x); // [B, 1024, N]
         self.vlad.forward(x) // [B, 256]
+    }
+}
+
+/// `Tᵀ · x` with the transform the T-Net predicts from x, or x itself without a T-Net.
+fn transform(tnet: &Option<TNet>, x: Tensor<3>) -> Tensor<3> {
+    match tnet {
+        Some(tnet) => tnet.forward(x.clone()).swap_dims(1, 2).matmul(x),
+        None => x,
     }
 }
