@@ -589,54 +589,24 @@ impl<B: NormOps, C: CheckpointStrategy> NormOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
     use burn::module::{Module, Param};
     use burn::nn::BatchNormConfig;
-    use burn::tensor::{Device, TensorData};
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
-    use rand_distr::{Distribution, Normal, Uniform};
-
-    fn assert_close(a: Tensor<1>, b: Tensor<1>, what: &str) {
-        let (a, b) = (
-            a.into_data().try_to_vec::<f32>().unwrap(),
-            b.into_data().try_to_vec::<f32>().unwrap(),
-        );
-        assert_eq!(a.len(), b.len(), "{what}");
-        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
-            assert!(
-                (x - y).abs() <= 1e-4 * (1.0 + y.abs()),
-                "{what}[{i}]: fused {x}, composed {y}"
-            );
-        }
-    }
-
-    /// Values drawn from a local generator: the device's generator is one per process, and
-    /// tests running beside this one would draw from it between the two paths' runs.
-    fn random<const D: usize>(
-        rng: &mut ChaCha8Rng,
-        shape: [usize; D],
-        distribution: impl Distribution<f32>,
-        device: &Device,
-    ) -> Tensor<D> {
-        let n = shape.iter().product();
-        let values: Vec<f32> = (0..n).map(|_| distribution.sample(rng)).collect();
-        Tensor::from_data(TensorData::new(values, shape), device)
-    }
+    use burn::tensor::Device;
 
     /// Output, input gradient, gamma and beta gradients and running statistics after one
-    /// training step, then the inference output, for the fused or the composed path.
+    /// training step, then the inference output, for the fused or the composed path. The
+    /// inputs come from seeded local generators: the device's generator is one per process,
+    /// and tests running beside this one would draw from it between the two paths' runs.
     fn run<const D: usize>(shape: [usize; D], activate: bool, fuse: bool) -> Vec<Tensor<1>> {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
         let device = Device::flex();
         let train = device.clone().autodiff();
         let channels = shape[1];
         let mut bn = BatchNormConfig::new(channels).init(&train);
-        let uniform = Uniform::new(-1.5, 1.5);
-        bn.gamma = Param::from_tensor(random(&mut rng, [channels], uniform, &train));
-        let normal = |mean, std| Normal::new(mean, std).unwrap();
-        bn.beta = Param::from_tensor(random(&mut rng, [channels], normal(0.0, 0.5), &train));
-        let x = random(&mut rng, shape, normal(0.7, 2.0), &device);
-        let weights = random(&mut rng, shape, normal(0.0, 1.0), &device);
+        bn.gamma = Param::from_tensor(random([channels], 31, &train) * 1.5);
+        bn.beta = Param::from_tensor(random([channels], 32, &train) * 0.5);
+        let x = random(shape, 33, &device) * 2.0 + 0.7;
+        let weights = random(shape, 34, &device);
         let xt = Tensor::<D>::from_inner(x.clone()).require_grad();
         let norm = |bn: &BatchNorm, x| {
             if fuse {
@@ -676,9 +646,9 @@ mod tests {
             .zip(run(shape, activate, false))
             .zip(names)
         {
-            assert_close(
-                fused,
-                composed,
+            assert_fused_equals_composed(
+                &vector(fused),
+                &vector(composed),
                 &format!("{shape:?} relu={activate} {name}"),
             );
         }
