@@ -263,6 +263,7 @@ fn shipped_protocols_parse() {
     for e in std::fs::read_dir(&dir).unwrap() {
         let path = e.unwrap().path();
         let p = Protocol::load(&path).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(p.environments.len(), 4, "{}", path.display());
+        let expected = if path.ends_with("paper.toml") { 4 } else { 1 };
+        assert_eq!(p.environments.len(), expected, "{}", path.display());
     }
 }
