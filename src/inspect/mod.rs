@@ -2,4 +2,5 @@
 //! images, so the differences between domains can be read and seen.
 
 pub mod birdseye;
+pub mod offsets;
 pub mod summary;

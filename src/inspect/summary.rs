@@ -2,6 +2,7 @@
 
 use crate::data::environment::{Environment, ScanSet};
 use crate::data::tuples::Tuples;
+use crate::inspect::offsets::{quantile, query_offsets};
 use serde::Serialize;
 
 /// Shape statistics of preprocessed clouds, averaged over a sample.
@@ -27,6 +28,10 @@ pub struct EnvironmentSummary {
     pub test_scans: usize,
     pub queries: usize,
     pub mean_positives: f64,
+    /// Median and 90th percentile of the distance from a scored query to the nearest scan it
+    /// could be matched with (see `offsets`).
+    pub query_offset_median_m: f64,
+    pub query_offset_p90_m: f64,
     pub points: PointStats,
 }
 
@@ -82,6 +87,7 @@ pub fn summarise(env: &Environment) -> EnvironmentSummary {
         .iter()
         .filter(|&&q| q)
         .count();
+    let offsets = query_offsets(&env.test, &env.eval);
     let mut runs = env.training.runs.clone();
     for r in &env.test.runs {
         if !runs.contains(r) {
@@ -97,6 +103,8 @@ pub fn summarise(env: &Environment) -> EnvironmentSummary {
         test_scans: env.test.len(),
         queries,
         mean_positives: tuples.mean_positives(),
+        query_offset_median_m: quantile(&offsets, 0.5),
+        query_offset_p90_m: quantile(&offsets, 0.9),
         points: point_stats(
             if env.test.is_empty() {
                 &env.training
@@ -111,7 +119,7 @@ pub fn summarise(env: &Environment) -> EnvironmentSummary {
 /// A plain-text table of summaries.
 pub fn table(rows: &[EnvironmentSummary]) -> String {
     let mut out = format!(
-        "{:<11} {:<7} {:<15} {:>5} {:>8} {:>6} {:>7} {:>8} {:>7} {:>6} {:>7} {:>5}\n",
+        "{:<11} {:<7} {:<15} {:>5} {:>8} {:>6} {:>7} {:>8} {:>7} {:>5} {:>7} {:>6} {:>7} {:>5}\n",
         "environment",
         "format",
         "protocol",
@@ -120,6 +128,8 @@ pub fn table(rows: &[EnvironmentSummary]) -> String {
         "test",
         "queries",
         "pos/anc",
+        "offset",
+        "p90",
         "radius",
         "z std",
         "bev occ",
@@ -127,7 +137,7 @@ pub fn table(rows: &[EnvironmentSummary]) -> String {
     );
     for r in rows {
         out += &format!(
-            "{:<11} {:<7} {:<15} {:>5} {:>8} {:>6} {:>7} {:>8.1} {:>7.3} {:>6.3} {:>7.3} {:>5.2}\n",
+            "{:<11} {:<7} {:<15} {:>5} {:>8} {:>6} {:>7} {:>8.1} {:>7.1} {:>5.1} {:>7.3} {:>6.3} {:>7.3} {:>5.2}\n",
             r.name,
             r.format,
             r.protocol,
@@ -136,6 +146,8 @@ pub fn table(rows: &[EnvironmentSummary]) -> String {
             r.test_scans,
             r.queries,
             r.mean_positives,
+            r.query_offset_median_m,
+            r.query_offset_p90_m,
             r.points.mean_radius,
             r.points.z_std,
             r.points.bev_occupancy,
