@@ -12,7 +12,7 @@ written in PyTorch eager. It scores multi-session Recall@1 on the test regions a
         --probe-region 5735118,620286,70 --probe-region 5735528,620076,70
 
 Compare with `ccl run` of the same recipe on a protocol holding only that environment and
-`ccl eval` of its checkpoint (README, "An independent check"). A diagnostic, not a test."""
+`ccl eval` of its checkpoint (README, "Where its learning stops"). A diagnostic, not a test."""
 import argparse, csv, pathlib, time, tomllib
 import numpy as np
 import torch
@@ -117,10 +117,12 @@ def recall_at_1(model, regions):
     hits = total = 0
     for i, queries in enumerate(test):
         for j, database in enumerate(test):
+            if i == j:
+                continue
             where = np.array([[n, e] for n, e, _ in database])
             for q, (n, e, _) in enumerate(queries):
                 true = np.linalg.norm(where - [n, e], axis=1) <= spec["threshold_m"]
-                if i == j or not inside(n, e, regions) or not true.any():
+                if not inside(n, e, regions) or not true.any():
                     continue
                 total += 1
                 hits += true[np.argmin(np.linalg.norm(desc[j] - desc[i][q], axis=1))]

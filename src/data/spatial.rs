@@ -41,11 +41,6 @@ impl<'a> GridIndex<'a> {
         out.sort_unstable();
         out
     }
-
-    /// Whether any position lies within `radius` of `p`.
-    pub fn any_within(&self, p: [f64; 2], radius: f64) -> bool {
-        !self.within(p, radius).is_empty()
-    }
 }
 
 fn key(p: &[f64; 2], cell: f64) -> (i64, i64) {

@@ -112,17 +112,38 @@ pub fn revisits(
     threshold_m: f64,
     exclude_recent_s: f64,
 ) -> Vec<usize> {
+    revisit_offsets(positions, seconds, seq, threshold_m, exclude_recent_s)
+        .into_iter()
+        .map(|(q, _)| q)
+        .collect()
+}
+
+/// Each revisit of sequence `seq` (see `revisits`) with its distance to the nearest scan at
+/// least `exclude_recent_s` older.
+pub fn revisit_offsets(
+    positions: &[[f64; 2]],
+    seconds: &[f64],
+    seq: &[usize],
+    threshold_m: f64,
+    exclude_recent_s: f64,
+) -> Vec<(usize, f64)> {
     let seq_pos: Vec<[f64; 2]> = seq.iter().map(|&r| positions[r]).collect();
     let index = GridIndex::new(&seq_pos, threshold_m);
     seq.iter()
-        .filter(|&&q| {
-            index
+        .filter_map(|&q| {
+            let older = index
                 .within(positions[q], threshold_m)
-                .iter()
-                .any(|&c| seconds[seq[c as usize]] <= seconds[q] - exclude_recent_s)
+                .into_iter()
+                .filter(|&c| seconds[seq[c as usize]] <= seconds[q] - exclude_recent_s)
+                .map(|c| seq_pos[c as usize]);
+            nearest(positions[q], older).map(|d| (q, d))
         })
-        .copied()
         .collect()
+}
+
+/// The distance from `p` to the nearest of `candidates`, if there is one.
+fn nearest(p: [f64; 2], candidates: impl Iterator<Item = [f64; 2]>) -> Option<f64> {
+    candidates.map(|c| distance(p, c)).min_by(f64::total_cmp)
 }
 
 /// For every ordered pair of sessions of one group (database i, queries j), i ≠ j: how many of
@@ -132,6 +153,19 @@ pub fn scorable_pairs(
     sessions: &[Session],
     threshold_m: f64,
 ) -> Vec<(usize, usize, usize)> {
+    pair_offsets(positions, sessions, threshold_m)
+        .into_iter()
+        .map(|(i, j, offsets)| (i, j, offsets.len()))
+        .collect()
+}
+
+/// For every ordered pair of sessions of one group (database i, queries j), i ≠ j: for each of
+/// j's queries with a true neighbour in i's database, the distance to its nearest database scan.
+pub fn pair_offsets(
+    positions: &[[f64; 2]],
+    sessions: &[Session],
+    threshold_m: f64,
+) -> Vec<(usize, usize, Vec<f64>)> {
     let mut out = vec![];
     for (i, db) in sessions.iter().enumerate() {
         let db_pos: Vec<[f64; 2]> = db.database.iter().map(|&d| positions[d]).collect();
@@ -140,12 +174,15 @@ pub fn scorable_pairs(
             if i == j || q.group != db.group {
                 continue;
             }
-            let n = q
+            let offsets = q
                 .queries
                 .iter()
-                .filter(|&&r| index.any_within(positions[r], threshold_m))
-                .count();
-            out.push((i, j, n));
+                .filter_map(|&r| {
+                    let near = index.within(positions[r], threshold_m);
+                    nearest(positions[r], near.into_iter().map(|c| db_pos[c as usize]))
+                })
+                .collect();
+            out.push((i, j, offsets));
         }
     }
     out

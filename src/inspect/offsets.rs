@@ -8,7 +8,7 @@
 //! statistic makes that visible before anything is trained.
 
 use crate::data::environment::{EvalProtocol, ScanSet};
-use crate::data::spatial::{distance, GridIndex};
+use crate::eval::recall::{pair_offsets, revisit_offsets};
 
 /// The offset of every scored query, in metres: per ordered pair of sessions of one group
 /// (multi-session), or per revisit against the scans at least `exclude_recent_s` older
@@ -16,55 +16,28 @@ use crate::data::spatial::{distance, GridIndex};
 pub fn query_offsets(set: &ScanSet, eval: &EvalProtocol) -> Vec<f64> {
     let positions = set.positions();
     let threshold = eval.threshold_m();
-    let mut out = vec![];
     match eval {
         EvalProtocol::MultiSession { sessions, .. } => {
-            for (i, db) in sessions.iter().enumerate() {
-                let db_pos: Vec<[f64; 2]> = db.database.iter().map(|&d| positions[d]).collect();
-                let index = GridIndex::new(&db_pos, threshold);
-                for (j, q) in sessions.iter().enumerate() {
-                    if i == j || q.group != db.group {
-                        continue;
-                    }
-                    for &r in &q.queries {
-                        let near = index.within(positions[r], threshold);
-                        if let Some(d) =
-                            nearest(positions[r], near.iter().map(|&c| db_pos[c as usize]))
-                        {
-                            out.push(d);
-                        }
-                    }
-                }
-            }
+            pair_offsets(&positions, sessions, threshold)
+                .into_iter()
+                .flat_map(|(_, _, offsets)| offsets)
+                .collect()
         }
         EvalProtocol::SingleSession {
             exclude_recent_s,
             sequences,
             ..
         } => {
-            for seq in sequences {
-                let seq_pos: Vec<[f64; 2]> = seq.iter().map(|&r| positions[r]).collect();
-                let index = GridIndex::new(&seq_pos, threshold);
-                for &q in seq {
-                    let t = set.scans[q].seconds - exclude_recent_s;
-                    let older = index
-                        .within(positions[q], threshold)
-                        .into_iter()
-                        .map(|c| seq[c as usize])
-                        .filter(|&d| set.scans[d].seconds <= t)
-                        .map(|d| positions[d]);
-                    if let Some(d) = nearest(positions[q], older) {
-                        out.push(d);
-                    }
-                }
-            }
+            let seconds: Vec<f64> = set.scans.iter().map(|s| s.seconds).collect();
+            sequences
+                .iter()
+                .flat_map(|seq| {
+                    revisit_offsets(&positions, &seconds, seq, threshold, *exclude_recent_s)
+                })
+                .map(|(_, d)| d)
+                .collect()
         }
     }
-    out
-}
-
-fn nearest(p: [f64; 2], candidates: impl Iterator<Item = [f64; 2]>) -> Option<f64> {
-    candidates.map(|c| distance(p, c)).min_by(f64::total_cmp)
 }
 
 /// The `q`-quantile (0 … 1, nearest rank) of `values`; 0 when there are none.
