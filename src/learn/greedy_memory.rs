@@ -240,3 +240,157 @@ pub fn keep_scores(plain: &[Vec<f32>], augmented: &[Vec<f32>], stored: &[f64]) -
     let total: f64 = keep.iter().sum();
     keep.iter().map(|v| v / total).collect()
 }
+
+#[cfg(test)]
+mod tests {
+    //! Known answers worked out by hand on two-dimensional descriptors, where
+    //! sim = (cos + 1) / 2 takes the values 1 (same direction), ½ (orthogonal) and 0 (opposite).
+    use super::*;
+
+    fn descriptors(rows: &[[f32; 2]]) -> Descriptors {
+        Descriptors::new(2, rows.iter().flatten().copied().collect())
+    }
+
+    fn tuples(positives: Vec<Vec<u32>>) -> Tuples {
+        let non_negatives = (0..positives.len() as u32).map(|i| vec![i]).collect();
+        Tuples {
+            positives,
+            non_negatives,
+        }
+    }
+
+    #[test]
+    fn the_four_scores_rank_and_weigh_the_pairs() {
+        // q0 = q1 = x, q2 = y: centre (2, 1) / 3, so s1 = (1 + 2/√5) / 2 for q0, q1 and
+        // (1 + 1/√5) / 2 for q2; s2 = 1 − mean sim to the others = ¼, ¼, ½. Augmented copies
+        // x, y, y: s3 = 0, ½, 0. Memory anchor −x: s4 = 0, 0, ½.
+        let plain = descriptors(&[[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]);
+        let augmented = descriptors(&[[1.0, 0.0], [0.0, 1.0], [0.0, 1.0]]);
+        let positions = [[0.0, 0.0], [4.0, 0.0], [8.0, 0.0]];
+        let views = Views {
+            plain: &plain,
+            augmented: &augmented,
+            positions: &positions,
+        };
+        let t = tuples(vec![vec![1], vec![0, 2], vec![1]]);
+        let memory = vec![vec![-1.0f32, 0.0]];
+        let s1_x = (1.0 + 2.0 / 5f64.sqrt()) / 2.0;
+        let s1_y = (1.0 + 1.0 / 5f64.sqrt()) / 2.0;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+
+        // Penalised memory similarity: q1 (s1 + ¼ + ½), q0 (s1 + ¼), q2 (s1 + ½ − ½).
+        let chosen = select(
+            &views,
+            &t,
+            &[0, 1, 2],
+            3,
+            &memory,
+            MemorySimilarity::Penalise,
+            &mut rng,
+        );
+        let order: Vec<usize> = chosen.iter().map(|c| c.anchor).collect();
+        assert_eq!(order, [1, 0, 2]);
+        let raw = [s1_x + 0.75, s1_x + 0.25, s1_y];
+        let total: f64 = raw.iter().sum();
+        for (c, r) in chosen.iter().zip(raw) {
+            assert!((c.score - r / total).abs() < 1e-6, "{chosen:?}");
+            assert!(t.positives[c.anchor].contains(&(c.positive as u32)));
+        }
+        // s1_y / total is exactly 1/5 with these descriptors.
+        assert!((chosen[2].score - 0.2).abs() < 1e-6);
+
+        // Rewarded: q2 gains ½ instead of losing it and comes first; a share of 2 stops there.
+        let chosen = select(
+            &views,
+            &t,
+            &[0, 1, 2],
+            2,
+            &memory,
+            MemorySimilarity::Reward,
+            &mut rng,
+        );
+        let order: Vec<usize> = chosen.iter().map(|c| c.anchor).collect();
+        assert_eq!(order, [2, 1]);
+    }
+
+    #[test]
+    fn round_robin_takes_each_cluster_in_turn() {
+        // 100 anchors make two clusters (anchors / 50): 60 scans near x at one end of the
+        // route, 40 near y at the other. Picks alternate between them until the share is met.
+        let mut rows = vec![];
+        let mut positions = vec![];
+        for i in 0..100 {
+            let wobble = 0.01 * (i % 7) as f32;
+            rows.push(if i < 60 { [1.0, wobble] } else { [wobble, 1.0] });
+            positions.push([if i < 60 { i as f64 } else { 1000.0 + i as f64 }, 0.0]);
+        }
+        let plain = descriptors(&rows);
+        let views = Views {
+            plain: &plain,
+            augmented: &plain,
+            positions: &positions,
+        };
+        let t = tuples((0..100u32).map(|i| vec![i ^ 1]).collect());
+        let anchors: Vec<usize> = (0..100).collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let chosen = select(
+            &views,
+            &t,
+            &anchors,
+            30,
+            &[],
+            MemorySimilarity::Reward,
+            &mut rng,
+        );
+        assert_eq!(chosen.len(), 30);
+        let side: Vec<bool> = chosen.iter().map(|c| c.anchor < 60).collect();
+        for pair in side.windows(2) {
+            assert_ne!(pair[0], pair[1], "not alternating: {side:?}");
+        }
+        let sum: f64 = chosen.iter().map(|c| c.score).sum();
+        assert!((sum - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn after_ten_random_positives_the_histogram_rule_picks_the_one_that_spreads_it() {
+        // Scans 0–20 all point along x, so every similarity among the chosen lands in the top
+        // bin. The eleventh anchor may take scan 21 (x: the top bin again) or scan 22 (−x:
+        // similarity 0, the bottom bin); the second brings the histogram closer to uniform.
+        let mut rows = vec![[1.0f32, 0.0]; 22];
+        rows.push([-1.0, 0.0]);
+        let plain = descriptors(&rows);
+        let positions = vec![[0.0, 0.0]; 23];
+        let views = Views {
+            plain: &plain,
+            augmented: &plain,
+            positions: &positions,
+        };
+        let mut positives: Vec<Vec<u32>> = (0..10).map(|i| vec![11 + i]).collect();
+        positives.push(vec![21, 22]);
+        positives.resize(23, vec![0]);
+        let t = tuples(positives);
+        let picked: Vec<(usize, f64)> = (0..11).map(|a| (a, 1.0)).collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let out = choose_positives(&views, &t, &picked, &mut rng);
+        assert_eq!(out, [11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 22]);
+    }
+
+    #[test]
+    fn forgetting_keeps_what_is_distinct_and_unstable() {
+        // Anchors x, x, y with augmented copies x, y, y: s2' = 1 − nearest sim = 0, 0, ½ and
+        // s3' = 1 − sim to the augmented copy = 0, ½, 0, so the information is 0, ½, ½ of a
+        // total 1. Stored scores ½, ¼, ¼ give keep ∝ 0, ⅛, ⅛: the first pair goes first.
+        let x = vec![1.0f32, 0.0];
+        let y = vec![0.0f32, 1.0];
+        let keep = keep_scores(
+            &[x.clone(), x.clone(), y.clone()],
+            &[x, y.clone(), y],
+            &[0.5, 0.25, 0.25],
+        );
+        assert!(keep[0] < 1e-12, "{keep:?}");
+        assert!(
+            (keep[1] - 0.5).abs() < 1e-9 && (keep[2] - 0.5).abs() < 1e-9,
+            "{keep:?}"
+        );
+    }
+}
