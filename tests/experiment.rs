@@ -271,6 +271,25 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     std::fs::remove_file(dir.join("row3.json")).unwrap();
     let (_, resumed) = run(&smoke_experiment(), &opts).unwrap();
     assert_eq!(resumed[0].recall_matrix, cell.recall_matrix);
+    // Stopped after the first cell (here by a damaged row of the second): the table written
+    // so far keeps the finished cells that come after it.
+    std::fs::remove_file(dir.join("row3.json")).unwrap();
+    std::fs::remove_file(dir.join("step3.bpk")).unwrap();
+    let damaged = lifelongpr_dir.join("row1.json");
+    let row = std::fs::read(&damaged).unwrap();
+    std::fs::write(&damaged, "{").unwrap();
+    let e = run(&smoke_experiment(), &opts).unwrap_err().to_string();
+    assert!(e.contains("row1.json"), "{e}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let reported: Vec<&str> = json["cells"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["variant"].as_str().unwrap())
+        .collect();
+    assert_eq!(reported, ["a", "e", "joint"]);
+    std::fs::write(&damaged, row).unwrap();
 
     // Another experiment with a cell of identical settings (under another name) copies it.
     let other = tmp.path().join("other.toml");

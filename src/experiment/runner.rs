@@ -244,7 +244,6 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
         envs.len(),
         opts.backend.name()
     ));
-    let mut cells = vec![];
     let fingerprint_protocol = cwd_relative(&protocol_path);
     // A transfer matrix trains each cell on one environment alone, and has an untrained row.
     let trained_on: Vec<Option<String>> = if exp.transfer {
@@ -255,7 +254,9 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
     } else {
         vec![None]
     };
-    for variant in &exp.cell_variants() {
+    let variants = exp.cell_variants();
+    let mut grid = vec![];
+    for variant in &variants {
         for name in &all_backbones {
             let training = exp.training_for(variant, name);
             for &seed in &exp.seeds {
@@ -293,16 +294,22 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                             backend: opts.backend,
                         }),
                     };
-                    if selected(variant, name, seed) {
-                        cells.push(run_cell(&ctx)?);
-                        write_reports(&out, &exp, &benchmark, &cells)?;
-                    } else if let Some(cell) = finished_cell(&ctx) {
-                        cells.push(cell);
-                    }
+                    grid.push((selected(variant, name, seed), ctx));
                 }
             }
         }
     }
+    // Every finished cell is in the reports from the start, so a run stopped part-way leaves
+    // a table of everything finished, not only of the cells it reached.
+    let mut done: Vec<Option<CellResult>> = grid.iter().map(|(_, c)| finished_cell(c)).collect();
+    for (k, (selected, ctx)) in grid.iter().enumerate() {
+        if *selected {
+            done[k] = Some(run_cell(ctx)?);
+            let so_far: Vec<CellResult> = done.iter().flatten().cloned().collect();
+            write_reports(&out, &exp, &benchmark, &so_far)?;
+        }
+    }
+    let cells: Vec<CellResult> = done.into_iter().flatten().collect();
     write_reports(&out, &exp, &benchmark, &cells)?;
     log.line(&format!(
         "finished in {:.1} s; results in {}",
