@@ -1,7 +1,7 @@
 //! Where a PointNetVLAD training step goes, stage by stage: forward + backward of each stage
 //! (the time of the network cut after it, less the time of the network cut before it), with
-//! ccl's fused flex operations (BatchNorm + ReLU, the 1×1 convolution) and with Burn's
-//! compositions, in one run.
+//! ccl's fused flex operations (BatchNorm + ReLU, the 1×1 convolution, NetVLAD's softmax and
+//! weighted sums) and with Burn's compositions, in one run.
 //!
 //! `cargo run --release --example step_profile -- [small|paper] [batch] [backend]`
 

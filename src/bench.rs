@@ -36,8 +36,8 @@ pub struct BenchReport {
     /// Clouds of the new environment per second: the rate at which a step gets through its data.
     pub new_clouds_per_s: f64,
     pub peak_rss_mb: f64,
-    /// Whether ccl's fused flex operations ran (BatchNorm + ReLU, the sparse convolution;
-    /// `--unfused` turns them off). Files written before the sparse one name it `fused_norm`.
+    /// Whether ccl's fused flex operations ran (BatchNorm + ReLU, the 1×1 and sparse
+    /// convolutions, NetVLAD's softmax and weighted sums; `--unfused` turns them off). Files written before the sparse one name it `fused_norm`.
     pub fused: bool,
 }
 

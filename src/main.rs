@@ -166,7 +166,7 @@ enum Command {
         #[arg(long, default_value = "fine-tuning")]
         variant: String,
         /// Time Burn's compositions instead of ccl's fused flex operations (BatchNorm + ReLU, the
-        /// sparse convolution).
+        /// 1×1 and sparse convolutions, NetVLAD's softmax and weighted sums).
         #[arg(long)]
         unfused: bool,
         #[arg(long)]

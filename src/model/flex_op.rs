@@ -1,5 +1,6 @@
 //! What ccl's own flex operations share ([`super::norm`]'s fused BatchNorm,
-//! [`super::pointwise`]'s 1×1 convolution and [`super::sparse::fused`]'s sparse convolution):
+//! [`super::pointwise`]'s 1×1 convolution, [`super::sparse::fused`]'s sparse convolution and
+//! NetVLAD's [`super::channel_softmax`] and [`super::weighted_sum`]):
 //! the switch that sends them back to Burn's composition, the test of whether a tensor may
 //! take them, raw f32 buffers, and a strided GEMM (`matrixmultiply`, whose kernel is chosen at
 //! run time: AVX-512 where the CPU has it, which flex's own matmul does not use by default).

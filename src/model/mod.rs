@@ -5,6 +5,7 @@
 //! `forward(&self, clouds: Tensor<3>) -> Tensor<2>`, one variant in [`backbones!`] and one row
 //! in [`REGISTRY`]. Everything else (training, experiments, bench, summary) finds it by name.
 
+pub mod channel_softmax;
 pub mod checkpoint;
 pub mod encoder;
 pub mod flex_op;
@@ -19,6 +20,7 @@ pub mod pointwise;
 pub mod prompt;
 pub mod sparse;
 pub mod summary;
+pub mod weighted_sum;
 
 use crate::error::{Error, Result};
 use burn::module::Module;

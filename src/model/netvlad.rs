@@ -2,10 +2,13 @@
 //! "NetVLADLoupe"): soft-assign each local feature to K clusters, sum the residuals to the
 //! cluster centres, normalise, project to the output size and gate.
 
+use super::channel_softmax::channel_softmax;
 use super::norm::batch_norm;
+use super::pointwise::pointwise;
+use super::weighted_sum::weighted_sums;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer};
-use burn::tensor::activation::{sigmoid, softmax};
+use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
 fn l2_normalize<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
@@ -81,16 +84,13 @@ impl NetVlad {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
         let [b, d, _] = x.dims();
         let k = self.clusters;
-        let logits = self
-            .assignment
-            .val()
-            .transpose()
-            .unsqueeze_dim::<3>(0)
-            .matmul(x.clone()); // [B, K, N]
-        let assign = softmax(batch_norm(&self.assignment_norm, logits, false), 1); // [B, K, N]
+        // The soft assignment's logits are a 1×1 convolution with the weights [K, D], no bias.
+        let no_bias = Tensor::zeros([k], &x.device());
+        let logits = pointwise(x.clone(), self.assignment.val().transpose(), no_bias); // [B, K, N]
+        let assign = channel_softmax(batch_norm(&self.assignment_norm, logits, false)); // [B, K, N]
         let mass = assign.clone().sum_dim(2).reshape([b, 1, k]); // [B, 1, K]
         let anchor = mass * self.centres.val().unsqueeze_dim::<3>(0); // [B, D, K]
-        let vlad = x.matmul(assign.swap_dims(1, 2)) - anchor; // [B, D, K]
+        let vlad = weighted_sums(x, assign) - anchor; // [B, D, K]
         let vlad = l2_normalize(vlad, 1); // intra-normalisation over D
         let vlad = l2_normalize(vlad.reshape([b, d * k]), 1); // [B, D·K]
         let out = batch_norm(&self.hidden_norm, vlad.matmul(self.hidden.val()), false); // [B, output]
