@@ -3,12 +3,12 @@
 # measured side by side: the two alternate ROUNDS times (so that a noisy neighbour slows
 # both), and the median of each is reported with the ratio. Needs `pip install torch numpy`.
 #
-#   bench/vs-torch.sh [ROUNDS]        (default 3; writes results/bench/vs-torch.json)
+#   bench/vs-torch.sh [ROUNDS] [OUT]  (default 3 rounds, written to results/bench/vs-torch.json)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds="${1:-3}"
 ccl="${CARGO_TARGET_DIR:-$HOME/.cache/ccl-target}/release/ccl"
-out=results/bench/vs-torch.json
+out="${2:-results/bench/vs-torch.json}"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 

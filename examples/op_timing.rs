@@ -7,7 +7,7 @@ use ccl::backend::BackendKind;
 use std::time::Instant;
 
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: ccl::allocator::MiMalloc = ccl::allocator::MiMalloc;
 
 fn time(label: &str, device: &burn::tensor::Device, f: impl Fn() -> Tensor<2>) {
     let _ = f().into_data();
@@ -23,6 +23,7 @@ fn time(label: &str, device: &burn::tensor::Device, f: impl Fn() -> Tensor<2>) {
 }
 
 fn main() {
+    ccl::allocator::keep_freed_memory();
     let kind = match std::env::args().nth(1).as_deref() {
         Some("ndarray") => BackendKind::Ndarray,
         Some("wgpu") => BackendKind::Wgpu,

@@ -13,7 +13,7 @@ use ccl::sim::rng::stream;
 use std::time::Instant;
 
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: ccl::allocator::MiMalloc = ccl::allocator::MiMalloc;
 
 fn millis(start: Instant) -> f64 {
     start.elapsed().as_secs_f64() * 1000.0
@@ -25,6 +25,7 @@ fn sync(device: &Device, t: Tensor<2>) {
 }
 
 fn main() {
+    ccl::allocator::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let kind = match args.get(1).map(String::as_str) {
         Some("ndarray") => BackendKind::Ndarray,

@@ -14,7 +14,7 @@ use ccl::model::pointnetvlad::PointNetVladConfig;
 use std::time::Instant;
 
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: ccl::allocator::MiMalloc = ccl::allocator::MiMalloc;
 
 const REPEATS: usize = 7;
 
@@ -94,6 +94,7 @@ fn time(model: &Stages, clouds: &Tensor<3>, stages: usize) -> f64 {
 }
 
 fn main() {
+    ccl::allocator::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let config = match args.get(1).map(String::as_str) {
         Some("paper") => PointNetVladConfig::paper(),

@@ -6,6 +6,7 @@
 //! with the paper's recall protocols and continual-learning metrics; [`ros`] turns ROS 2
 //! recordings into environments.
 
+pub mod allocator;
 pub mod backend;
 pub mod bench;
 pub mod data;

@@ -710,6 +710,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
+    ccl::allocator::keep_freed_memory();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -720,8 +721,7 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-/// Tensors of hundreds of megabytes are allocated and freed at a high rate; glibc's malloc hands
-/// such blocks back to the kernel each time (page faults and page zeroing then dominated a
-/// training step), mimalloc keeps and reuses them.
+/// Tensors of hundreds of megabytes are allocated and freed at a high rate; see
+/// [`ccl::allocator`].
 #[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static ALLOCATOR: ccl::allocator::MiMalloc = ccl::allocator::MiMalloc;
