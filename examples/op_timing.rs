@@ -24,6 +24,7 @@ fn time(label: &str, device: &burn::tensor::Device, f: impl Fn() -> Tensor<2>) {
 
 fn main() {
     ccl::allocator::keep_freed_memory();
+    ccl::backend::gemm_on_calling_threads();
     let kind = match std::env::args().nth(1).as_deref() {
         Some("ndarray") => BackendKind::Ndarray,
         Some("wgpu") => BackendKind::Wgpu,

@@ -26,6 +26,7 @@ fn sync(device: &Device, t: Tensor<2>) {
 
 fn main() {
     ccl::allocator::keep_freed_memory();
+    ccl::backend::gemm_on_calling_threads();
     let args: Vec<String> = std::env::args().collect();
     let kind = match args.get(1).map(String::as_str) {
         Some("ndarray") => BackendKind::Ndarray,

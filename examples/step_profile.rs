@@ -95,6 +95,7 @@ fn time(model: &Stages, clouds: &Tensor<3>, stages: usize) -> f64 {
 
 fn main() {
     ccl::allocator::keep_freed_memory();
+    ccl::backend::gemm_on_calling_threads();
     let args: Vec<String> = std::env::args().collect();
     let config = match args.get(1).map(String::as_str) {
         Some("paper") => PointNetVladConfig::paper(),

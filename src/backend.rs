@@ -139,3 +139,15 @@ fn probe(device: &Device) -> std::result::Result<(), String> {
             .to_string()),
     }
 }
+
+/// Keeps `matrixmultiply`, the GEMM of ccl's own flex operations (and of the ndarray backend),
+/// on the calling thread. ccl calls it from rayon tasks that already occupy every core; its
+/// own thread pool on top of them oversubscribed the cores (pointnetvlad-small on flex, 30
+/// batches, three alternations: training 113.8 → 138.6 clouds/s, inference 430 → 521). A
+/// `MATMUL_NUM_THREADS` the user sets is kept. Call it first thing in `main`, before any
+/// thread starts: `matrixmultiply` reads the variable once, at its first product.
+pub fn gemm_on_calling_threads() {
+    if std::env::var_os("MATMUL_NUM_THREADS").is_none() {
+        std::env::set_var("MATMUL_NUM_THREADS", "1");
+    }
+}

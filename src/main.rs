@@ -711,6 +711,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 fn main() -> std::process::ExitCode {
     ccl::allocator::keep_freed_memory();
+    ccl::backend::gemm_on_calling_threads();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
