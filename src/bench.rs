@@ -37,7 +37,8 @@ pub struct BenchReport {
     pub new_clouds_per_s: f64,
     pub peak_rss_mb: f64,
     /// Whether ccl's fused flex operations ran (BatchNorm + ReLU, the 1×1 and sparse
-    /// convolutions, NetVLAD's softmax and weighted sums; `--unfused` turns them off). Files written before the sparse one name it `fused_norm`.
+    /// convolutions, NetVLAD's softmax and weighted sums; `--unfused` turns them off). Files
+    /// written before the sparse one name it `fused_norm`.
     pub fused: bool,
 }
 

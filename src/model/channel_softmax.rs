@@ -8,7 +8,7 @@
 //! backward's dot products run along the rows, one cloud per task. Other backends and dtypes
 //! take Burn's softmax; both give the same numbers (tests below).
 
-use super::flex_op::{self, contiguous, dims, owned, values};
+use super::flex_op::{self, clouds, contiguous, dims, owned, values};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -45,18 +45,10 @@ pub trait ChannelSoftmaxOps: Backend {
     ) -> FloatTensor<Self>;
 }
 
-/// [C, N] of one cloud of a [B, C, N] tensor.
-fn cloud_size(t: &FlexTensor) -> (usize, usize) {
-    match dims(t)[..] {
-        [_, c, n] => (c, n),
-        ref other => unreachable!("a channel softmax takes [B, C, N], got {other:?}"),
-    }
-}
-
 impl ChannelSoftmaxOps for Flex {
     fn channel_softmax(x: FlexTensor) -> FlexTensor {
         let x = contiguous(x);
-        let (c, n) = cloud_size(&x);
+        let [_, c, n] = clouds(&x);
         let mut out = values(&x).to_vec();
         out.par_chunks_mut(c * n).for_each(|cloud| {
             let mut peak = vec![f32::NEG_INFINITY; n];
@@ -79,7 +71,7 @@ impl ChannelSoftmaxOps for Flex {
 
     fn channel_softmax_grad(output: FlexTensor, grad: FlexTensor) -> FlexTensor {
         let (y, g) = (contiguous(output), contiguous(grad));
-        let (c, n) = cloud_size(&y);
+        let [_, c, n] = clouds(&y);
         let mut dx = values(&g).to_vec();
         dx.par_chunks_mut(c * n)
             .zip(values(&y).par_chunks(c * n))

@@ -69,6 +69,14 @@ pub fn dims(tensor: &FlexTensor) -> Vec<usize> {
     tensor.layout().shape().iter().copied().collect()
 }
 
+/// [B, C, N] of a batch of per-point features, the layout of ccl's PointNet-style operations.
+pub fn clouds(t: &FlexTensor) -> [usize; 3] {
+    match dims(t)[..] {
+        [b, c, n] => [b, c, n],
+        ref other => unreachable!("a batch of per-point features is [B, C, N], got {other:?}"),
+    }
+}
+
 /// A matrix in memory: element (r, c) at `data[r · rows + c · columns]`.
 #[derive(Clone, Copy)]
 pub struct Matrix<'a> {

@@ -11,7 +11,7 @@
 //! threads split the work. Other backends and dtypes take the composition; both give the same
 //! numbers (tests below).
 
-use super::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
+use super::flex_op::{self, clouds, contiguous, dims, gemm, owned, values, Matrix};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -127,14 +127,6 @@ impl PointwiseOps for Flex {
             owned(weight_grad, Shape::new([o, i])),
             owned(bias_grad, Shape::new([o])),
         )
-    }
-}
-
-/// [B, C, N] of a cloud batch.
-fn clouds(t: &FlexTensor) -> [usize; 3] {
-    match dims(t)[..] {
-        [b, c, n] => [b, c, n],
-        ref other => unreachable!("a 1×1 convolution takes [B, C, N], got {other:?}"),
     }
 }
 

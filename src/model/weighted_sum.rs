@@ -9,7 +9,7 @@
 //! through `matrixmultiply` (AVX-512 where the CPU has it), one cloud per task. Other backends
 //! and dtypes take the composition; both give the same numbers (tests below).
 
-use super::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
+use super::flex_op::{self, clouds, contiguous, gemm, owned, values, Matrix};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -58,16 +58,9 @@ pub trait WeightedSumOps: Backend {
     ) -> FloatTensor<Self>;
 }
 
-/// [B, C, N] of a batch.
-fn clouds(t: &FlexTensor) -> [usize; 3] {
-    match dims(t)[..] {
-        [b, c, n] => [b, c, n],
-        ref other => unreachable!("weighted sums take [B, C, N], got {other:?}"),
-    }
-}
-
-/// For every cloud, `out_b = lhs(a_b) · rhs(c_b)` into a fresh [B, m, n] tensor, where `a_b`
-/// and `c_b` are the cloud's slices of `a` and `c` and `m`, `k` come from their shapes.
+/// For every cloud, `out_b = lhs · rhs` ([m, k] · [k, n]) into a fresh [B, m, n] buffer, the two
+/// matrices read by `product` from the cloud's slices of `a` and `c` (`a_len`, `c_len` values
+/// each).
 fn per_cloud(
     (a, a_len): (&[f32], usize),
     (c, c_len): (&[f32], usize),
