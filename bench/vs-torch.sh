@@ -3,11 +3,12 @@
 # measured side by side: the two alternate ROUNDS times (so that a noisy neighbour slows
 # both), and the median of each is reported with the ratio. Needs `pip install torch numpy`.
 #
-#   bench/vs-torch.sh [ROUNDS] [OUT]  (default 3 rounds, written to results/bench/vs-torch.json)
+#   bench/vs-torch.sh [ROUNDS] [OUT]  (default 3 rounds, written to results/bench/vs-torch.json;
+#   CCL=path picks the ccl binary, by default the release build under CARGO_TARGET_DIR)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds="${1:-3}"
-ccl="${CARGO_TARGET_DIR:-$HOME/.cache/ccl-target}/release/ccl"
+ccl="${CCL:-${CARGO_TARGET_DIR:-$HOME/.cache/ccl-target}/release/ccl}"
 out="${2:-results/bench/vs-torch.json}"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
@@ -42,6 +43,7 @@ for name in ["pointnetvlad-small", "pointnetvlad"]:
         "torch_peak_rss_mb": max(x["peak_rss_mb"] for x in torch),
         "ccl_peak_rss_mb": max(x["peak_rss_mb"] for x in ccl),
         "torch": torch[0]["framework"],
+        "machine": ccl[0].get("machine", "unknown"),
     }
     row["train_ratio"] = row["ccl_train_clouds_per_s"] / row["torch_train_clouds_per_s"]
     row["infer_ratio"] = row["ccl_infer_clouds_per_s"] / row["torch_infer_clouds_per_s"]

@@ -21,6 +21,8 @@ use std::time::Instant;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchReport {
+    /// The machine it ran on ([`machine`]): speed depends on the CPU more than on the code.
+    pub machine: String,
     pub backbone: String,
     pub backend: String,
     pub batch: usize,
@@ -40,6 +42,30 @@ pub struct BenchReport {
     /// convolutions, NetVLAD's softmax and weighted sums; `--unfused` turns them off). Files
     /// written before the sparse one name it `fused_norm`.
     pub fused: bool,
+}
+
+/// The CPU as `/proc/cpuinfo` names it, the threads rayon runs on, and whether the CPU has
+/// AVX-512 (the kernels `matrixmultiply` chooses at run time, and so ccl's speed against
+/// PyTorch, depend on it).
+pub fn machine() -> String {
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = std::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx512 = false;
+    format!(
+        "{model}, {} threads, {}",
+        rayon::current_num_threads(),
+        if avx512 { "AVX-512" } else { "no AVX-512" }
+    )
 }
 
 /// Peak resident set size of this process (Linux `VmHWM`), in MiB.
@@ -123,6 +149,7 @@ pub fn bench(
         false,
     )?;
     Ok(BenchReport {
+        machine: machine(),
         backbone: name.to_string(),
         backend: backend.name().to_string(),
         batch,

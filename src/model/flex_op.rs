@@ -3,11 +3,14 @@
 //! NetVLAD's [`super::channel_softmax`] and [`super::weighted_sum`]):
 //! the switch that sends them back to Burn's composition, the test of whether a tensor may
 //! take them, raw f32 buffers, and a strided GEMM (`matrixmultiply`, whose kernel is chosen at
-//! run time: AVX-512 where the CPU has it, which flex's own matmul does not use by default).
+//! run time: AVX-512 where the CPU has it, which flex's own matmul does not use by default),
+//! also into fresh buffers that are not zeroed first.
 
 use burn::backend::flex::{FlexTensor, Layout};
 use burn::backend::{Bytes, DispatchDevice};
 use burn::tensor::{DType, Shape, Tensor};
+use rayon::prelude::*;
+use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Whether the fused operations are on (by default; `ccl bench --unfused` turns them off to
@@ -121,8 +124,34 @@ pub fn gemm(
     (m, k, n): (usize, usize, usize),
     accumulate: bool,
 ) {
-    assert!(a.holds(m, k) && b.holds(k, n) && c.len() >= m * n);
-    // SAFETY: the asserts bound every element the three strided matrices address.
+    assert!(c.len() >= m * n);
+    // SAFETY: `c` holds m · n initialised values.
+    unsafe {
+        sgemm(
+            a,
+            b,
+            c.as_mut_ptr(),
+            (m, k, n),
+            if accumulate { 1.0 } else { 0.0 },
+        )
+    }
+}
+
+/// c = a · b into `c`'s m · n values, which need not be initialised: matrixmultiply writes
+/// every value of C and reads none when β = 0.
+fn gemm_fresh(a: Matrix, b: Matrix, c: &mut [MaybeUninit<f32>], (m, k, n): (usize, usize, usize)) {
+    assert!(c.len() >= m * n);
+    // SAFETY: `c` has room for m · n values, and β = 0 reads none of them.
+    unsafe { sgemm(a, b, c.as_mut_ptr().cast(), (m, k, n), 0.0) }
+}
+
+/// C ← a · b + β C through matrixmultiply.
+///
+/// # Safety
+/// `c` addresses m · n values, initialised unless β = 0.
+unsafe fn sgemm(a: Matrix, b: Matrix, c: *mut f32, (m, k, n): (usize, usize, usize), beta: f32) {
+    assert!(a.holds(m, k) && b.holds(k, n));
+    // SAFETY: the assert bounds every element of the two strided inputs; the caller bounds C.
     unsafe {
         matrixmultiply::sgemm(
             m,
@@ -135,12 +164,38 @@ pub fn gemm(
             b.data.as_ptr(),
             b.rows,
             b.columns,
-            if accumulate { 1.0 } else { 0.0 },
-            c.as_mut_ptr(),
+            beta,
+            c,
             n as isize,
             1,
         );
     }
+}
+
+/// One product per cloud, `out_b = lhs_b · rhs_b` ([m, k] · [k, n]) for b in 0..clouds, into
+/// a fresh [clouds, m, n] buffer, clouds in parallel; `product(b)` gives the two matrices.
+/// The buffer is not zeroed first (a pass over tens of MB in a full model's step): each
+/// product writes its m · n values.
+pub fn products_per_cloud<'s>(
+    clouds: usize,
+    (m, k, n): (usize, usize, usize),
+    product: impl Fn(usize) -> (Matrix<'s>, Matrix<'s>) + Sync,
+) -> Vec<f32> {
+    let len = clouds * m * n;
+    if len == 0 {
+        return Vec::new();
+    }
+    let mut out = Vec::with_capacity(len);
+    out.spare_capacity_mut()[..len]
+        .par_chunks_mut(m * n)
+        .enumerate()
+        .for_each(|(b, c)| {
+            let (lhs, rhs) = product(b);
+            gemm_fresh(lhs, rhs, c, (m, k, n));
+        });
+    // SAFETY: the chunks cover all `len` values, and each product wrote its whole chunk.
+    unsafe { out.set_len(len) };
+    out
 }
 
 /// Seeded tensors for the fused operations' tests, which compare them with Burn's composition.

@@ -11,7 +11,9 @@
 //! threads split the work. Other backends and dtypes take the composition; both give the same
 //! numbers (tests below).
 
-use super::flex_op::{self, clouds, contiguous, dims, gemm, owned, values, Matrix};
+use super::flex_op::{
+    self, clouds, contiguous, dims, gemm, owned, products_per_cloud, values, Matrix,
+};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -71,13 +73,16 @@ impl PointwiseOps for Flex {
         let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
         let (xs, w, bias) = (values(&x), values(&weight), values(&bias));
-        let mut out = vec![0.0; b * o * n];
+        // Every row starts as its channel's bias (one pass, not a zeroing pass and a fill).
+        let mut out = Vec::with_capacity(b * o * n);
+        for _ in 0..b {
+            for &v in bias {
+                out.extend(std::iter::repeat_n(v, n));
+            }
+        }
         out.par_chunks_mut(o * n)
             .zip(xs.par_chunks(i * n))
             .for_each(|(y, x)| {
-                for (row, &v) in y.chunks_exact_mut(n).zip(bias) {
-                    row.fill(v);
-                }
                 let (w, x) = (Matrix::row_major(w, i), Matrix::row_major(x, n));
                 gemm(w, x, y, (o, i, n), true);
             });
@@ -88,14 +93,10 @@ impl PointwiseOps for Flex {
         let (weight, grad) = (contiguous(weight), contiguous(grad));
         let ([b, o, n], i) = (clouds(&grad), dims(&weight)[1]);
         let (w, gs) = (values(&weight), values(&grad));
-        let mut x_grad = vec![0.0; b * i * n];
-        x_grad
-            .par_chunks_mut(i * n)
-            .zip(gs.par_chunks(o * n))
-            .for_each(|(dx, g)| {
-                let (wt, g) = (Matrix::row_major(w, i).t(), Matrix::row_major(g, n));
-                gemm(wt, g, dx, (i, o, n), false);
-            });
+        let x_grad = products_per_cloud(b, (i, o, n), |c| {
+            let g = &gs[c * o * n..(c + 1) * o * n];
+            (Matrix::row_major(w, i).t(), Matrix::row_major(g, n))
+        });
         owned(x_grad, Shape::new([b, i, n]))
     }
 

@@ -9,7 +9,7 @@
 //! through `matrixmultiply` (AVX-512 where the CPU has it), one cloud per task. Other backends
 //! and dtypes take the composition; both give the same numbers (tests below).
 
-use super::flex_op::{self, clouds, contiguous, gemm, owned, values, Matrix};
+use super::flex_op::{self, clouds, contiguous, owned, products_per_cloud, values, Matrix};
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -18,7 +18,6 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::tensor::{Shape, Tensor};
-use rayon::prelude::*;
 
 /// Σ_n x[b, :, n] · weights[b, k, n] for every cloud b and cluster k: x [B, D, N],
 /// weights [B, K, N] → [B, D, K].
@@ -64,17 +63,15 @@ pub trait WeightedSumOps: Backend {
 fn per_cloud(
     (a, a_len): (&[f32], usize),
     (c, c_len): (&[f32], usize),
-    (m, k, n): (usize, usize, usize),
+    dims: (usize, usize, usize),
     product: impl for<'s> Fn(&'s [f32], &'s [f32]) -> (Matrix<'s>, Matrix<'s>) + Sync,
 ) -> Vec<f32> {
-    let mut out = vec![0.0; (a.len() / a_len) * m * n];
-    out.par_chunks_mut(m * n)
-        .zip(a.par_chunks(a_len).zip(c.par_chunks(c_len)))
-        .for_each(|(out, (a, c))| {
-            let (lhs, rhs) = product(a, c);
-            gemm(lhs, rhs, out, (m, k, n), false);
-        });
-    out
+    products_per_cloud(a.len() / a_len, dims, |b| {
+        product(
+            &a[b * a_len..(b + 1) * a_len],
+            &c[b * c_len..(b + 1) * c_len],
+        )
+    })
 }
 
 impl WeightedSumOps for Flex {
