@@ -124,34 +124,31 @@ pub fn gemm(
     (m, k, n): (usize, usize, usize),
     accumulate: bool,
 ) {
-    assert!(c.len() >= m * n);
-    // SAFETY: `c` holds m · n initialised values.
-    unsafe {
-        sgemm(
-            a,
-            b,
-            c.as_mut_ptr(),
-            (m, k, n),
-            if accumulate { 1.0 } else { 0.0 },
-        )
-    }
+    let beta = if accumulate { 1.0 } else { 0.0 };
+    // SAFETY: `c` holds `c.len()` initialised values.
+    unsafe { sgemm(a, b, (c.as_mut_ptr(), c.len()), (m, k, n), beta) }
 }
 
 /// c = a · b into `c`'s m · n values, which need not be initialised: matrixmultiply writes
 /// every value of C and reads none when β = 0.
 fn gemm_fresh(a: Matrix, b: Matrix, c: &mut [MaybeUninit<f32>], (m, k, n): (usize, usize, usize)) {
-    assert!(c.len() >= m * n);
-    // SAFETY: `c` has room for m · n values, and β = 0 reads none of them.
-    unsafe { sgemm(a, b, c.as_mut_ptr().cast(), (m, k, n), 0.0) }
+    // SAFETY: `c` has room for `c.len()` values, and β = 0 reads none of them.
+    unsafe { sgemm(a, b, (c.as_mut_ptr().cast(), c.len()), (m, k, n), 0.0) }
 }
 
-/// C ← a · b + β C through matrixmultiply.
+/// C ← a · b + β C through matrixmultiply, C the `c_len` values from `c`.
 ///
 /// # Safety
-/// `c` addresses m · n values, initialised unless β = 0.
-unsafe fn sgemm(a: Matrix, b: Matrix, c: *mut f32, (m, k, n): (usize, usize, usize), beta: f32) {
-    assert!(a.holds(m, k) && b.holds(k, n));
-    // SAFETY: the assert bounds every element of the two strided inputs; the caller bounds C.
+/// `c` addresses `c_len` values, initialised unless β = 0.
+unsafe fn sgemm(
+    a: Matrix,
+    b: Matrix,
+    (c, c_len): (*mut f32, usize),
+    (m, k, n): (usize, usize, usize),
+    beta: f32,
+) {
+    assert!(a.holds(m, k) && b.holds(k, n) && c_len >= m * n);
+    // SAFETY: the assert bounds every element the three matrices address.
     unsafe {
         matrixmultiply::sgemm(
             m,
