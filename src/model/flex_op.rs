@@ -195,6 +195,28 @@ pub fn products_per_cloud<'s>(
     out
 }
 
+/// `a · b` for a row-major `a` of [rows, k], into a fresh [rows, n] buffer, blocks of rows in
+/// parallel. As in [`products_per_cloud`], the buffer is not zeroed first.
+pub fn products_by_rows(a: &[f32], b: Matrix, (rows, k, n): (usize, usize, usize)) -> Vec<f32> {
+    /// Rows per block: blocks for both cores, each long enough to amortise packing `b`.
+    const ROWS: usize = 1024;
+    let len = rows * n;
+    if k == 0 || len == 0 {
+        return vec![0.0; len];
+    }
+    assert!(a.len() >= rows * k);
+    let mut out = Vec::with_capacity(len);
+    out.spare_capacity_mut()[..len]
+        .par_chunks_mut(ROWS * n)
+        .zip(a[..rows * k].par_chunks(ROWS * k))
+        .for_each(|(c, a)| {
+            gemm_fresh(Matrix::row_major(a, k), b, c, (c.len() / n, k, n));
+        });
+    // SAFETY: the blocks cover all `len` values, and each product wrote its whole block.
+    unsafe { out.set_len(len) };
+    out
+}
+
 /// Seeded tensors for the fused operations' tests, which compare them with Burn's composition.
 #[cfg(test)]
 pub mod test_tensors {

@@ -9,7 +9,10 @@
 //! the products straight into the output rows. Within one offset no output row repeats, so
 //! the blocks of an offset run in parallel without locks; offsets follow one another. The
 //! backward runs the same loop with the roles of input and output swapped (input gradient)
-//! and sums gathered-input × gathered-gradient products per offset (weight gradient). Other
+//! and sums gathered-input × gathered-gradient products per offset (weight gradient). The
+//! centre offset of a stride-1 map pairs every row with itself: its products are plain
+//! matmuls of the whole buffers, with no gather or scatter (at stride 1 it holds most of the
+//! pairs of a LiDAR scan's voxels, which have few occupied neighbours). Other
 //! backends and dtypes take the composition; both give the same numbers (tests below and the
 //! dense-convolution oracle in `tests/sparse.rs`).
 
@@ -91,6 +94,7 @@ impl SharedRows {
 /// Gathers `rows` of `src` ([_, width], row-major) into `buffer`.
 fn gather(src: &[f32], width: usize, rows: &[i64], buffer: &mut Vec<f32>) {
     buffer.clear();
+    buffer.reserve(rows.len() * width);
     for &r in rows {
         let start = r as usize * width;
         buffer.extend_from_slice(&src[start..start + width]);
@@ -167,9 +171,16 @@ fn add_all_offsets(
     } else {
         (pairs.out_len, cin, cout)
     };
-    let mut dst = vec![0.0; rows * dst_width];
+    let matrix = |k| offset_matrix(values(&w), k, (cin, cout), backward);
+    // The identity offset writes every row first, so the buffer needs no zeroing.
+    let mut dst = match pairs.identity {
+        Some(k) => flex_op::products_by_rows(values(&src), matrix(k), (rows, src_width, dst_width)),
+        None => vec![0.0; rows * dst_width],
+    };
     for (k, (input, output)) in pairs.offsets.iter().enumerate() {
-        let matrix = offset_matrix(values(&w), k, (cin, cout), backward);
+        if pairs.identity == Some(k) {
+            continue;
+        }
         let (from, to) = if backward {
             (output, input)
         } else {
@@ -179,7 +190,7 @@ fn add_all_offsets(
             (values(&src), src_width),
             (&mut dst, dst_width),
             (from, to),
-            matrix,
+            matrix(k),
         );
     }
     owned(dst, Shape::new([rows, dst_width]))
@@ -210,7 +221,14 @@ impl SparseConvOps for Flex {
         weight_grad
             .par_chunks_mut(cin * cout)
             .zip(&pairs.offsets)
-            .for_each(|(w_grad, (input, output))| {
+            .enumerate()
+            .for_each(|(k, (w_grad, (input, output)))| {
+                if pairs.identity == Some(k) {
+                    // Every row pairs with itself: w_grad = xᵀ · g over the whole buffers.
+                    let (a, b) = (Matrix::row_major(xs, cin).t(), Matrix::row_major(gs, cout));
+                    gemm(a, b, w_grad, (cin, pairs.in_len, cout), false);
+                    return;
+                }
                 let (mut gathered, mut gathered_grad) = (Vec::new(), Vec::new());
                 for (input, output) in input.chunks(4 * BLOCK).zip(output.chunks(4 * BLOCK)) {
                     gather(xs, cin, input, &mut gathered);
@@ -312,8 +330,9 @@ mod tests {
     }
 
     /// Output, feature gradient and weight gradient of Σ conv(x, w) · r through the map of
-    /// (`kernel`, `kind`), by the fused operation or the composition.
-    fn run(kernel: usize, kind: MapKind, fuse: bool) -> [Vec<f32>; 3] {
+    /// (`kernel`, `kind`), by the fused operation or the composition; a gradient not asked
+    /// for (`want`: features, weight) comes back empty.
+    fn run(kernel: usize, kind: MapKind, fuse: bool, want: (bool, bool)) -> [Vec<f32>; 3] {
         let train = Device::flex().autodiff();
         let (cin, cout) = (5, 7);
         let coords = coords(kernel as u64);
@@ -326,8 +345,13 @@ mod tests {
             }
             _ => (probe.context.map(1, kernel, kind), coords.len()),
         };
-        let x = random([rows, cin], 1, &train).require_grad();
-        let w = random([kernel.pow(3), cin, cout], 2, &train).require_grad();
+        // Stride-1 maps take the identity offset's path (no gather, no scatter), the others
+        // gather every offset.
+        assert_eq!(map.pairs.identity.is_some(), kind == MapKind::Same);
+        let x = random([rows, cin], 1, &train);
+        let x = if want.0 { x.require_grad() } else { x };
+        let w = random([kernel.pow(3), cin, cout], 2, &train);
+        let w = if want.1 { w.require_grad() } else { w };
         let out = if fuse {
             convolve(x.clone(), w.clone(), &map.pairs)
         } else {
@@ -337,32 +361,54 @@ mod tests {
         let grads = (out.clone() * r).sum().backward();
         [
             vector(out.inner()),
-            vector(x.grad(&grads).unwrap()),
-            vector(w.grad(&grads).unwrap()),
+            x.grad(&grads).map(vector).unwrap_or_default(),
+            w.grad(&grads).map(vector).unwrap_or_default(),
         ]
     }
 
+    const MAPS: [(usize, MapKind); 5] = [
+        (3, MapKind::Same),
+        (2, MapKind::Same),
+        (2, MapKind::Down),
+        (3, MapKind::Down),
+        (2, MapKind::Up),
+    ];
+
     #[test]
     fn fused_convolution_equals_the_composition_forward_and_backward() {
-        for (kernel, kind) in [
-            (3, MapKind::Same),
-            (2, MapKind::Same),
-            (2, MapKind::Down),
-            (3, MapKind::Down),
-            (2, MapKind::Up),
-        ] {
-            let fused = run(kernel, kind, true);
-            let composed = run(kernel, kind, false);
-            // Output rows enough for several blocks per offset.
-            assert!(
-                fused[0].len() / 7 > 8 * BLOCK,
-                "{kind:?} k={kernel}: too small"
-            );
-            for (name, (a, b)) in ["output", "features grad", "weight grad"]
-                .iter()
-                .zip(fused.iter().zip(&composed))
-            {
-                assert_fused_equals_composed(a, b, &format!("{kind:?} k={kernel} {name}"));
+        for (kernel, kind) in MAPS {
+            for want in [(true, true), (true, false), (false, true)] {
+                let fused = run(kernel, kind, true, want);
+                let composed = run(kernel, kind, false, want);
+                // Output rows enough for several blocks per offset.
+                assert!(
+                    fused[0].len() / 7 > 8 * BLOCK,
+                    "{kind:?} k={kernel}: too small"
+                );
+                assert_eq!(fused[1].is_empty(), !want.0);
+                assert_eq!(fused[2].is_empty(), !want.1);
+                for (name, (a, b)) in ["output", "features grad", "weight grad"]
+                    .iter()
+                    .zip(fused.iter().zip(&composed))
+                {
+                    let what = format!("{kind:?} k={kernel} {want:?} {name}");
+                    assert_fused_equals_composed(a, b, &what);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fused_gradients_are_the_same_in_every_run() {
+        // Blocks of pairs run on whichever thread is free; the numbers must not depend on
+        // which, or a resumed run would not retrace an uninterrupted one.
+        for (kernel, kind) in MAPS {
+            let first = run(kernel, kind, true, (true, true));
+            for _ in 0..3 {
+                assert!(
+                    first == run(kernel, kind, true, (true, true)),
+                    "{kind:?} k={kernel}"
+                );
             }
         }
     }

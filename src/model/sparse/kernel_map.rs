@@ -95,6 +95,23 @@ pub struct Pairs {
     /// (input rows, output rows) per offset, aligned. Within one offset no input row and no
     /// output row repeats: a voxel's neighbour at offset δ is one voxel (checked when built).
     pub offsets: Vec<(Vec<i64>, Vec<i64>)>,
+    /// The offset that pairs every row with itself, if one does: the centre of a stride-1
+    /// map. Its products are one matmul of the whole buffers, with no gather or scatter.
+    pub identity: Option<usize>,
+}
+
+impl Pairs {
+    pub fn new(in_len: usize, out_len: usize, offsets: Vec<(Vec<i64>, Vec<i64>)>) -> Pairs {
+        let identity = offsets
+            .iter()
+            .position(|(i, o)| in_len == out_len && i.len() == in_len && i == o);
+        Pairs {
+            in_len,
+            out_len,
+            offsets,
+            identity,
+        }
+    }
 }
 
 /// Whether every row of every offset's `side` lies below `len` and appears once.
@@ -158,11 +175,7 @@ impl KernelMap {
             kernel,
             device: device.clone(),
             buckets: OnceLock::new(),
-            pairs: Arc::new(Pairs {
-                in_len,
-                out_len,
-                offsets: host,
-            }),
+            pairs: Arc::new(Pairs::new(in_len, out_len, host)),
         }
     }
 
@@ -176,6 +189,7 @@ impl KernelMap {
             in_len,
             out_len,
             offsets: host,
+            ..
         } = &*self.pairs;
         let (in_len, out_len) = (*in_len, *out_len);
         let mut order: Vec<usize> = (0..host.len()).filter(|&k| !host[k].0.is_empty()).collect();
@@ -318,6 +332,42 @@ mod tests {
                 assert_eq!(&got, want, "stride {stride}, kernel {kernel}, offset {k}");
             }
         }
+    }
+
+    #[test]
+    fn the_identity_offset_is_the_centre_of_a_stride_1_map_and_only_that() {
+        let input = coord_set(2, 3);
+        let device = burn::tensor::Device::flex();
+        let centre = offsets(3, 2).iter().position(|d| *d == [0, 0, 0]);
+        assert_eq!(
+            KernelMap::build(&input, &input, 3, &device).pairs.identity,
+            centre
+        );
+        // Even kernels start at offset 0, which pairs every row with itself too.
+        assert_eq!(
+            KernelMap::build(&input, &input, 2, &device).pairs.identity,
+            Some(0)
+        );
+        let down = input.downsample();
+        assert_eq!(
+            KernelMap::build(&input, &down, 2, &device).pairs.identity,
+            None
+        );
+        assert_eq!(
+            KernelMap::build(&input, &coord_set(2, 7), 3, &device)
+                .pairs
+                .identity,
+            None
+        );
+        // Rows paired with themselves but not all of them: no identity.
+        let partial = Pairs::new(3, 3, vec![(vec![0, 1], vec![0, 1])]);
+        assert_eq!(partial.identity, None);
+        let whole = Pairs::new(
+            3,
+            3,
+            vec![(vec![0, 1], vec![1, 0]), (vec![2, 0, 1], vec![2, 0, 1])],
+        );
+        assert_eq!(whole.identity, Some(1));
     }
 
     #[test]
