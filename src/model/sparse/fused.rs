@@ -29,8 +29,10 @@ use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-/// Pairs per block: a block's gathered rows and products stay in the L2 cache.
-const BLOCK: usize = 256;
+/// Pairs per block: a block's gathered rows and products stay in the core's caches (128
+/// trained minkloc3d-small 1.14× and logg3d-small 1.06× faster than 256, whose blocks of
+/// 64-wide rows spill out of L1; 1024 was slower still).
+const BLOCK: usize = 128;
 
 /// Whether the fused convolution serves these features (f32 on flex, and the switch on).
 pub fn serves(features: &Tensor<2>) -> bool {
@@ -230,7 +232,7 @@ impl SparseConvOps for Flex {
                     return;
                 }
                 let (mut gathered, mut gathered_grad) = (Vec::new(), Vec::new());
-                for (input, output) in input.chunks(4 * BLOCK).zip(output.chunks(4 * BLOCK)) {
+                for (input, output) in input.chunks(8 * BLOCK).zip(output.chunks(8 * BLOCK)) {
                     gather(xs, cin, input, &mut gathered);
                     gather(gs, cout, output, &mut gathered_grad);
                     // w_grad += gatheredᵀ · gathered_grad: [C_in, n] · [n, C_out].
