@@ -101,7 +101,13 @@ pub struct Pairs {
 }
 
 impl Pairs {
+    /// # Panics
+    /// When a row lies outside its side or repeats within one offset.
     pub fn new(in_len: usize, out_len: usize, offsets: Vec<(Vec<i64>, Vec<i64>)>) -> Pairs {
+        assert!(
+            one_to_one(&offsets, 0, in_len) && one_to_one(&offsets, 1, out_len),
+            "a kernel map repeats a row within one offset"
+        );
         let identity = offsets
             .iter()
             .position(|(i, o)| in_len == out_len && i.len() == in_len && i == o);
@@ -167,10 +173,6 @@ impl KernelMap {
         host: Vec<(Vec<i64>, Vec<i64>)>,
         device: &Device,
     ) -> KernelMap {
-        assert!(
-            one_to_one(&host, 0, in_len) && one_to_one(&host, 1, out_len),
-            "a kernel map repeats a row within one offset"
-        );
         KernelMap {
             kernel,
             device: device.clone(),
