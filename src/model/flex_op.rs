@@ -169,52 +169,53 @@ unsafe fn sgemm(
     }
 }
 
-/// One product per cloud, `out_b = lhs_b · rhs_b` ([m, k] · [k, n]) for b in 0..clouds, into
-/// a fresh [clouds, m, n] buffer, clouds in parallel; `product(b)` gives the two matrices.
-/// The buffer is not zeroed first (a pass over tens of MB in a full model's step): each
-/// product writes its m · n values.
-pub fn products_per_cloud<'s>(
-    clouds: usize,
-    (m, k, n): (usize, usize, usize),
-    product: impl Fn(usize) -> (Matrix<'s>, Matrix<'s>) + Sync,
+/// Products into a fresh [rows, n] buffer that is not zeroed first (a pass over tens of MB
+/// in a full model's step), in blocks of `block` rows, blocks in parallel: `product(i, m)`
+/// gives block i's two matrices, [m, k] · [k, n], m = `block` but for a shorter last block.
+/// Each product writes its block's m · n values.
+fn fresh_products<'s>(
+    rows: usize,
+    (block, k, n): (usize, usize, usize),
+    product: impl Fn(usize, usize) -> (Matrix<'s>, Matrix<'s>) + Sync,
 ) -> Vec<f32> {
-    let len = clouds * m * n;
+    let len = rows * n;
     if len == 0 {
         return Vec::new();
     }
     let mut out = Vec::with_capacity(len);
     out.spare_capacity_mut()[..len]
-        .par_chunks_mut(m * n)
+        .par_chunks_mut(block * n)
         .enumerate()
-        .for_each(|(b, c)| {
-            let (lhs, rhs) = product(b);
+        .for_each(|(i, c)| {
+            let m = c.len() / n;
+            let (lhs, rhs) = product(i, m);
             gemm_fresh(lhs, rhs, c, (m, k, n));
-        });
-    // SAFETY: the chunks cover all `len` values, and each product wrote its whole chunk.
-    unsafe { out.set_len(len) };
-    out
-}
-
-/// `a · b` for a row-major `a` of [rows, k], into a fresh [rows, n] buffer, blocks of rows in
-/// parallel. As in [`products_per_cloud`], the buffer is not zeroed first.
-pub fn products_by_rows(a: &[f32], b: Matrix, (rows, k, n): (usize, usize, usize)) -> Vec<f32> {
-    /// Rows per block: blocks for both cores, each long enough to amortise packing `b`.
-    const ROWS: usize = 1024;
-    let len = rows * n;
-    if k == 0 || len == 0 {
-        return vec![0.0; len];
-    }
-    assert!(a.len() >= rows * k);
-    let mut out = Vec::with_capacity(len);
-    out.spare_capacity_mut()[..len]
-        .par_chunks_mut(ROWS * n)
-        .zip(a[..rows * k].par_chunks(ROWS * k))
-        .for_each(|(c, a)| {
-            gemm_fresh(Matrix::row_major(a, k), b, c, (c.len() / n, k, n));
         });
     // SAFETY: the blocks cover all `len` values, and each product wrote its whole block.
     unsafe { out.set_len(len) };
     out
+}
+
+/// One product per cloud, `out_b = lhs_b · rhs_b` ([m, k] · [k, n]) for b in 0..clouds, into
+/// a fresh [clouds, m, n] buffer, clouds in parallel; `product(b)` gives the two matrices.
+pub fn products_per_cloud<'s>(
+    clouds: usize,
+    (m, k, n): (usize, usize, usize),
+    product: impl Fn(usize) -> (Matrix<'s>, Matrix<'s>) + Sync,
+) -> Vec<f32> {
+    fresh_products(clouds * m, (m, k, n), |b, _| product(b))
+}
+
+/// `a · b` for a row-major `a` of [rows, k], into a fresh [rows, n] buffer, blocks of rows in
+/// parallel.
+pub fn products_by_rows(a: &[f32], b: Matrix, (rows, k, n): (usize, usize, usize)) -> Vec<f32> {
+    /// Rows per block: blocks for both cores, each long enough to amortise packing `b`.
+    const ROWS: usize = 1024;
+    assert!(a.len() >= rows * k);
+    fresh_products(rows, (ROWS, k, n), |i, m| {
+        let start = i * ROWS * k;
+        (Matrix::row_major(&a[start..start + m * k], k), b)
+    })
 }
 
 /// Seeded tensors for the fused operations' tests, which compare them with Burn's composition.
