@@ -283,6 +283,73 @@ impl Channel {
     }
 }
 
+/// The channels' constants as columns, for rows whose channels are the contiguous axis
+/// ([M, C]). A loop over a row's channels then reads each constant from consecutive memory
+/// and vectorises across channels, where it would read an array of [`Channel`]s with a stride.
+struct Columns {
+    mean: Vec<f32>,
+    inv_std: Vec<f32>,
+    gamma: Vec<f32>,
+    scale: Vec<f32>,
+    offset: Vec<f32>,
+    mean_grad: Vec<f32>,
+    mean_grad_hat: Vec<f32>,
+}
+
+/// [`Columns`] cut to one row's channels, so that indexing by a channel below that length
+/// needs no bounds check.
+struct ColumnView<'a> {
+    mean: &'a [f32],
+    inv_std: &'a [f32],
+    gamma: &'a [f32],
+    scale: &'a [f32],
+    offset: &'a [f32],
+    mean_grad: &'a [f32],
+    mean_grad_hat: &'a [f32],
+}
+
+impl Columns {
+    fn of(channels: &[Channel]) -> Columns {
+        let column = |field: fn(&Channel) -> f32| channels.iter().map(field).collect();
+        Columns {
+            mean: column(|k| k.mean),
+            inv_std: column(|k| k.inv_std),
+            gamma: column(|k| k.gamma),
+            scale: column(|k| k.scale),
+            offset: column(|k| k.offset),
+            mean_grad: column(|k| k.mean_grad),
+            mean_grad_hat: column(|k| k.mean_grad_hat),
+        }
+    }
+
+    fn view(&self, c: usize) -> ColumnView<'_> {
+        ColumnView {
+            mean: &self.mean[..c],
+            inv_std: &self.inv_std[..c],
+            gamma: &self.gamma[..c],
+            scale: &self.scale[..c],
+            offset: &self.offset[..c],
+            mean_grad: &self.mean_grad[..c],
+            mean_grad_hat: &self.mean_grad_hat[..c],
+        }
+    }
+}
+
+impl ColumnView<'_> {
+    #[inline(always)]
+    fn at(&self, ch: usize) -> Channel {
+        Channel {
+            mean: self.mean[ch],
+            inv_std: self.inv_std[ch],
+            gamma: self.gamma[ch],
+            scale: self.scale[ch],
+            offset: self.offset[ch],
+            mean_grad: self.mean_grad[ch],
+            mean_grad_hat: self.mean_grad_hat[ch],
+        }
+    }
+}
+
 /// Per-channel Σ f(x, g, channel) over every sample of `x` and the same sample of `g`,
 /// accumulated in f64 across rows and parts (a few per thread).
 fn channel_sums(
@@ -293,6 +360,7 @@ fn channel_sums(
 ) -> (Vec<f64>, Vec<f64>) {
     let (c, inner) = (x.channels, x.inner);
     let (xv, gv) = (x.values(), g.values());
+    let columns = Columns::of(channels);
     x.parts()
         .into_par_iter()
         .map(|part| {
@@ -301,9 +369,11 @@ fn channel_sums(
             let (xs, gs) = (&xv[rows.clone()], &gv[rows]);
             if inner == 1 {
                 // [M, C]: the channels are the contiguous axis.
+                let k = columns.view(c);
+                let (a, b) = (&mut a[..c], &mut b[..c]);
                 for (xr, gr) in xs.chunks_exact(c).zip(gs.chunks_exact(c)) {
                     for ch in 0..c {
-                        let (u, v) = f(xr[ch], gr[ch], &channels[ch]);
+                        let (u, v) = f(xr[ch], gr[ch], &k.at(ch));
                         a[ch] += u as f64;
                         b[ch] += v as f64;
                     }
@@ -347,6 +417,7 @@ fn map_samples(
     let rows = group * (16384 / group).max(1);
     let values = target.storage_mut::<f32>();
     let sources = source.map(Planes::values);
+    let columns = Columns::of(channels);
     values
         .par_chunks_mut(rows)
         .enumerate()
@@ -354,11 +425,21 @@ fn map_samples(
             let start = part * rows;
             let xs = sources.map(|s| &s[start..start + ts.len()]);
             if inner == 1 {
-                for (r, tr) in ts.chunks_exact_mut(c).enumerate() {
-                    let xr = xs.map(|xs| &xs[r * c..(r + 1) * c]);
-                    for ch in 0..c {
-                        let t = tr[ch];
-                        tr[ch] = f(xr.map_or(t, |xr| xr[ch]), t, &channels[ch]);
+                let k = columns.view(c);
+                match xs {
+                    Some(xs) => {
+                        for (tr, xr) in ts.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
+                            for ch in 0..c {
+                                tr[ch] = f(xr[ch], tr[ch], &k.at(ch));
+                            }
+                        }
+                    }
+                    None => {
+                        for tr in ts.chunks_exact_mut(c) {
+                            for ch in 0..c {
+                                tr[ch] = f(tr[ch], tr[ch], &k.at(ch));
+                            }
+                        }
                     }
                 }
             } else {
@@ -376,6 +457,27 @@ fn map_samples(
                 }
             }
         });
+}
+
+/// Writes the normalised samples of `source`, or of `target` itself without a source, into
+/// `target`, then ReLU when `activate`. ReLU is chosen here, once, so that the loops hold no
+/// branch on it and vectorise.
+fn write_output(
+    target: &mut FlexTensor,
+    source: Option<&Planes>,
+    (c, inner): (usize, usize),
+    channels: &[Channel],
+    activate: bool,
+) {
+    if activate {
+        map_samples(target, source, (c, inner), channels, |x, _, k| {
+            k.output(x, true)
+        });
+    } else {
+        map_samples(target, source, (c, inner), channels, |x, _, k| {
+            k.output(x, false)
+        });
+    }
 }
 
 /// A buffer for a result of `planes`' shape holding its values: `planes` itself when it is
@@ -421,9 +523,7 @@ impl NormOps for Flex {
             .collect();
         let channels = Channel::all(&mean, &variance, &gamma, &beta, epsilon);
         let mut out = owned(vec![0.0; planes.shape.num_elements()], planes.shape.clone());
-        map_samples(&mut out, Some(&planes), (c, inner), &channels, |x, _, k| {
-            k.output(x, activate)
-        });
+        write_output(&mut out, Some(&planes), (c, inner), &channels, activate);
         (out, flex_vector(mean), flex_vector(variance))
     }
 
@@ -437,36 +537,12 @@ impl NormOps for Flex {
         activate: bool,
         grad: FlexTensor,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let planes = Planes::new(x);
-        let (c, inner) = (planes.channels, planes.inner);
-        let mut channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
-        let grads = Planes::new(grad);
-        let (sum_grad, sum_grad_hat) = channel_sums(&planes, &grads, &channels, |x, g, k| {
-            let d = k.passed(x, g, activate);
-            (d, d * k.hat(x))
-        });
-        let m = planes.count();
-        for (k, (s, sh)) in channels.iter_mut().zip(sum_grad.iter().zip(&sum_grad_hat)) {
-            k.mean_grad = (s / m) as f32;
-            k.mean_grad_hat = (sh / m) as f32;
+        let constants = (gamma, beta, mean, variance, epsilon);
+        if activate {
+            train_backward::<true>(x, constants, grad)
+        } else {
+            train_backward::<false>(x, constants, grad)
         }
-        let mut x_grad = result_buffer(grads);
-        map_samples(
-            &mut x_grad,
-            Some(&planes),
-            (c, inner),
-            &channels,
-            |x, g, k| {
-                let d = k.passed(x, g, activate);
-                k.gamma * k.inv_std * (d - k.mean_grad - k.hat(x) * k.mean_grad_hat)
-            },
-        );
-        let to_f32 = |v: Vec<f64>| v.into_iter().map(|s| s as f32).collect::<Vec<_>>();
-        (
-            x_grad,
-            flex_vector(to_f32(sum_grad_hat)),
-            flex_vector(to_f32(sum_grad)),
-        )
     }
 
     fn norm_eval(
@@ -482,11 +558,48 @@ impl NormOps for Flex {
         let (c, inner) = (planes.channels, planes.inner);
         let channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
         let mut out = result_buffer(planes);
-        map_samples(&mut out, None, (c, inner), &channels, |_, t, k| {
-            k.output(t, activate)
-        });
+        write_output(&mut out, None, (c, inner), &channels, activate);
         out
     }
+}
+
+/// [`NormOps::norm_train_backward`], with ReLU known at compile time so that its passes hold
+/// no branch on it and vectorise (3× faster on the sparse backbones' [M, C] rows).
+fn train_backward<const ACTIVATE: bool>(
+    x: FlexTensor,
+    (gamma, beta, mean, variance, epsilon): (FlexTensor, FlexTensor, FlexTensor, FlexTensor, f64),
+    grad: FlexTensor,
+) -> (FlexTensor, FlexTensor, FlexTensor) {
+    let planes = Planes::new(x);
+    let (c, inner) = (planes.channels, planes.inner);
+    let mut channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
+    let grads = Planes::new(grad);
+    let (sum_grad, sum_grad_hat) = channel_sums(&planes, &grads, &channels, |x, g, k| {
+        let d = k.passed(x, g, ACTIVATE);
+        (d, d * k.hat(x))
+    });
+    let m = planes.count();
+    for (k, (s, sh)) in channels.iter_mut().zip(sum_grad.iter().zip(&sum_grad_hat)) {
+        k.mean_grad = (s / m) as f32;
+        k.mean_grad_hat = (sh / m) as f32;
+    }
+    let mut x_grad = result_buffer(grads);
+    map_samples(
+        &mut x_grad,
+        Some(&planes),
+        (c, inner),
+        &channels,
+        |x, g, k| {
+            let d = k.passed(x, g, ACTIVATE);
+            k.gamma * k.inv_std * (d - k.mean_grad - k.hat(x) * k.mean_grad_hat)
+        },
+    );
+    let to_f32 = |v: Vec<f64>| v.into_iter().map(|s| s as f32).collect::<Vec<_>>();
+    (
+        x_grad,
+        flex_vector(to_f32(sum_grad_hat)),
+        flex_vector(to_f32(sum_grad)),
+    )
 }
 
 #[derive(Debug)]
