@@ -12,6 +12,7 @@ use crate::learn::strategy::{method, Memory, Strategy};
 use crate::model::backbone;
 use crate::model::encoder::Encoder;
 use crate::model::sparse::quantize;
+use crate::profile::{self, Profile};
 use crate::sim::rng::stream;
 use burn::module::Module;
 use burn::tensor::{Tensor, TensorData};
@@ -42,6 +43,10 @@ pub struct BenchReport {
     /// convolutions, NetVLAD's softmax and weighted sums; `--unfused` turns them off). Files
     /// written before the sparse one name it `fused_norm`.
     pub fused: bool,
+    /// Where the timed inference passes and training step went, by phase and operation
+    /// (`--profile`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile: Option<Profile>,
 }
 
 /// The CPU as `/proc/cpuinfo` names it, the threads rayon runs on, and whether the CPU has
@@ -89,6 +94,7 @@ pub fn bench(
     batch: usize,
     iterations: usize,
     variant: &str,
+    profiled: bool,
 ) -> Result<BenchReport> {
     let entry = backbone(name)?;
     let device = backend.device()?;
@@ -112,13 +118,17 @@ pub fn bench(
     let infer = |n: usize| {
         let start = Instant::now();
         for _ in 0..n {
-            let out = eval_model.forward(clouds(&device));
-            let _ = out.into_data();
+            profile::phase(profile::INFERENCE, || {
+                let out = eval_model.forward(clouds(&device));
+                let _ = out.into_data();
+            });
         }
         start.elapsed().as_secs_f64()
     };
     infer(1);
+    profile::enable(profiled);
     let infer_s = infer(iterations);
+    profile::enable(false);
 
     // A continual step (step 2, so the teacher and the key pass exist) on a synthetic set:
     // pairs of clouds 1 m apart, 1 km from every other pair, and a memory of such pairs.
@@ -142,12 +152,15 @@ pub fn bench(
         7,
         false,
     )?;
+    profile::enable(profiled);
     let log = learner.train_step(
         &synthetic_set(pairs * iterations, points, config.memory.pairs, strategy),
         1,
         7,
         false,
-    )?;
+    );
+    profile::enable(false);
+    let (log, measured) = (log?, profile::take());
     Ok(BenchReport {
         machine: machine(),
         backbone: name.to_string(),
@@ -161,6 +174,7 @@ pub fn bench(
         new_clouds_per_s: log.current_clouds as f64 / log.seconds,
         peak_rss_mb: peak_rss_mb(),
         fused: crate::model::flex_op::fused(),
+        profile: profiled.then_some(measured),
     })
 }
 

@@ -19,6 +19,7 @@ pub mod learn;
 pub mod localize;
 pub mod model;
 pub mod plot;
+pub mod profile;
 pub mod ros;
 pub mod sim;
 

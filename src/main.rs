@@ -169,6 +169,10 @@ enum Command {
         /// 1×1 and sparse convolutions, NetVLAD's softmax and weighted sums).
         #[arg(long)]
         unfused: bool,
+        /// Print where the timed inference passes and training step go, by phase (forward and
+        /// loss, backward, optimiser step) and by ccl's own operations within each.
+        #[arg(long)]
+        profile: bool,
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -652,6 +656,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             iterations,
             variant,
             unfused,
+            profile,
             json,
         } => {
             ccl::model::flex_op::set_fused(!unfused);
@@ -661,6 +666,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 batch,
                 iterations,
                 &variant,
+                profile,
             )?;
             println!(
                 "{} on {}: batch {} × {} points: inference {:.1} clouds/s; {} training {:.1} clouds/s ({:.1} of the new environment); peak RSS {:.0} MB",
@@ -672,6 +678,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     v * r.infer_clouds_per_s,
                     v * r.train_clouds_per_s
                 );
+            }
+            if let Some(p) = &r.profile {
+                print!("{}", p.table());
             }
             if let Some(path) = json {
                 ccl::fsutil::write_atomic(

@@ -28,6 +28,7 @@ use crate::error::{Error, Result};
 use crate::model::encoder::Encoder;
 use crate::model::prompt::Prompt;
 use crate::model::{Backbone, BackboneEntry};
+use crate::profile;
 use crate::sim::rng::stream;
 use burn::module::Module;
 use burn::optim::GradientsParams;
@@ -326,7 +327,9 @@ impl ContinualLearner {
                 stream(seed, &stage.path(step, epoch, 2)).next_u64(),
             );
             for (b, batch) in rx.into_iter().enumerate() {
-                let loss = self.batch_loss(&student, state, set, step, &batch, kd_weight);
+                let loss = profile::phase("forward + loss", || {
+                    self.batch_loss(&student, state, set, step, &batch, kd_weight)
+                });
                 let value = loss.total.clone().into_scalar::<f32>() as f64;
                 if !value.is_finite() {
                     bar.abandon();
@@ -338,8 +341,10 @@ impl ContinualLearner {
                         b + 1
                     )));
                 }
-                let grads = GradientsParams::from_grads(loss.total.backward(), &student);
-                student = optim.step(lr, student, grads);
+                let grads = profile::phase("backward", || {
+                    GradientsParams::from_grads(loss.total.backward(), &student)
+                });
+                student = profile::phase("optimiser step", || optim.step(lr, student, grads));
                 log.losses.push(value);
                 log.distillation.extend(loss.distillation);
                 log.clouds += batch.clouds.len();

@@ -9,6 +9,7 @@
 //! take Burn's softmax; both give the same numbers (tests below).
 
 use super::flex_op::{self, clouds, contiguous, dims, owned, values};
+use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -20,15 +21,20 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
 
+/// The operation's name in `ccl bench --profile`.
+const NAME: &str = "NetVLAD soft-assignment";
+
 /// Softmax of x [B, C, N] over C.
 pub fn channel_softmax(x: Tensor<3>) -> Tensor<3> {
-    if flex_op::serves(&x) {
-        Tensor::from_dispatch(
-            <burn::backend::Dispatch as ChannelSoftmaxOps>::channel_softmax(x.into_dispatch()),
-        )
-    } else {
-        softmax(x, 1)
-    }
+    profile::operation(NAME, || {
+        if flex_op::serves(&x) {
+            Tensor::from_dispatch(
+                <burn::backend::Dispatch as ChannelSoftmaxOps>::channel_softmax(x.into_dispatch()),
+            )
+        } else {
+            softmax(x, 1)
+        }
+    })
 }
 
 /// The fused operation. Only flex implements it (and autodiff over flex); [`channel_softmax`]
@@ -101,11 +107,13 @@ impl<B: ChannelSoftmaxOps> Backward<B, 1> for ChannelSoftmaxBackward {
     type State = FloatTensor<B>;
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        if let Some(node) = node_x {
-            grads.register::<B>(node.id, B::channel_softmax_grad(ops.state, grad));
-        }
+        profile::operation(NAME, || {
+            let [node_x] = ops.parents;
+            let grad = grads.consume::<B>(&ops.node);
+            if let Some(node) = node_x {
+                grads.register::<B>(node.id, B::channel_softmax_grad(ops.state, grad));
+            }
+        })
     }
 }
 

@@ -178,20 +178,34 @@ fn fresh_products<'s>(
     (block, k, n): (usize, usize, usize),
     product: impl Fn(usize, usize) -> (Matrix<'s>, Matrix<'s>) + Sync,
 ) -> Vec<f32> {
-    let len = rows * n;
-    if len == 0 {
-        return Vec::new();
-    }
+    let fill = |i, c: &mut [MaybeUninit<f32>]| {
+        let m = c.len() / n;
+        let (lhs, rhs) = product(i, m);
+        gemm_fresh(lhs, rhs, c, (m, k, n));
+    };
+    // SAFETY: each product writes its whole block.
+    unsafe { fresh_values(rows * n, block * n, fill) }
+}
+
+/// A fresh buffer of `len` values that is not zeroed first, filled in chunks of `chunk`
+/// values, chunks in parallel: `fill(i, values)` is given chunk i.
+///
+/// # Safety
+/// `fill` writes every value of every chunk it is given.
+pub unsafe fn fresh_values(
+    len: usize,
+    chunk: usize,
+    fill: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync,
+) -> Vec<f32> {
     let mut out = Vec::with_capacity(len);
+    if len == 0 {
+        return out;
+    }
     out.spare_capacity_mut()[..len]
-        .par_chunks_mut(block * n)
+        .par_chunks_mut(chunk)
         .enumerate()
-        .for_each(|(i, c)| {
-            let m = c.len() / n;
-            let (lhs, rhs) = product(i, m);
-            gemm_fresh(lhs, rhs, c, (m, k, n));
-        });
-    // SAFETY: the blocks cover all `len` values, and each product wrote its whole block.
+        .for_each(|(i, c)| fill(i, c));
+    // SAFETY: the chunks cover all `len` values, and the caller's `fill` wrote each of them.
     unsafe { out.set_len(len) };
     out
 }

@@ -9,6 +9,7 @@
 //! and dtypes other than f32, take Burn's composition; both paths give the same numbers
 //! (tests below), and running statistics are updated exactly as `BatchNorm::forward` does.
 
+use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -20,19 +21,25 @@ use burn::nn::BatchNorm;
 use burn::tensor::activation::relu;
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 use super::flex_op::{self, owned};
 
+/// The operation's name in `ccl bench --profile`.
+const NAME: &str = "batch norm";
+
 /// `relu(bn(x))` when `activate`, else `bn(x)`; x is [B, C, …] with C = `bn`'s features.
 pub fn batch_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> Tensor<D> {
-    // A frozen layer on the training device still passes gradients, through the running
-    // statistics, as Burn's composition records them.
-    let frozen = x.device().is_autodiff() && !bn.training.is_enabled();
-    if fusable(&x) && !frozen {
-        fused_norm(bn, x, activate)
-    } else {
-        composed(bn, x, activate)
-    }
+    profile::operation(NAME, || {
+        // A frozen layer on the training device still passes gradients, through the running
+        // statistics, as Burn's composition records them.
+        let frozen = x.device().is_autodiff() && !bn.training.is_enabled();
+        if fusable(&x) && !frozen {
+            fused_norm(bn, x, activate)
+        } else {
+            composed(bn, x, activate)
+        }
+    })
 }
 
 /// Burn's BatchNorm, then ReLU.
@@ -368,14 +375,26 @@ fn channel_sums(
             let rows = part.start * c * inner..part.end * c * inner;
             let (xs, gs) = (&xv[rows.clone()], &gv[rows]);
             if inner == 1 {
-                // [M, C]: the channels are the contiguous axis.
+                // [M, C]: the channels are the contiguous axis. Rows are summed in f32 in
+                // groups of `ROWS`, each group's sums then added in f64.
+                const ROWS: usize = 32;
                 let k = columns.view(c);
                 let (a, b) = (&mut a[..c], &mut b[..c]);
-                for (xr, gr) in xs.chunks_exact(c).zip(gs.chunks_exact(c)) {
+                let (mut ga, mut gb) = (vec![0.0f32; c], vec![0.0f32; c]);
+                let (ga, gb) = (&mut ga[..c], &mut gb[..c]);
+                for (xg, gg) in xs.chunks(ROWS * c).zip(gs.chunks(ROWS * c)) {
+                    ga.fill(0.0);
+                    gb.fill(0.0);
+                    for (xr, gr) in xg.chunks_exact(c).zip(gg.chunks_exact(c)) {
+                        for ch in 0..c {
+                            let (u, v) = f(xr[ch], gr[ch], &k.at(ch));
+                            ga[ch] += u;
+                            gb[ch] += v;
+                        }
+                    }
                     for ch in 0..c {
-                        let (u, v) = f(xr[ch], gr[ch], &k.at(ch));
-                        a[ch] += u as f64;
-                        b[ch] += v as f64;
+                        a[ch] += ga[ch] as f64;
+                        b[ch] += gb[ch] as f64;
                     }
                 }
             } else {
@@ -436,8 +455,8 @@ fn map_samples(
                     }
                     None => {
                         for tr in ts.chunks_exact_mut(c) {
-                            for ch in 0..c {
-                                tr[ch] = f(tr[ch], tr[ch], &k.at(ch));
+                            for (ch, t) in tr.iter_mut().enumerate() {
+                                *t = f(*t, *t, &k.at(ch));
                             }
                         }
                     }
@@ -459,25 +478,45 @@ fn map_samples(
         });
 }
 
-/// Writes the normalised samples of `source`, or of `target` itself without a source, into
-/// `target`, then ReLU when `activate`. ReLU is chosen here, once, so that the loops hold no
-/// branch on it and vectorise.
-fn write_output(
-    target: &mut FlexTensor,
-    source: Option<&Planes>,
-    (c, inner): (usize, usize),
+/// f(x, channel) for every sample x of `source`, into a fresh tensor of its shape that is
+/// not zeroed first (a pass over 32 MB for one of pointnetvlad-small's activations).
+fn fresh_samples(
+    source: &Planes,
     channels: &[Channel],
-    activate: bool,
-) {
-    if activate {
-        map_samples(target, source, (c, inner), channels, |x, _, k| {
-            k.output(x, true)
-        });
-    } else {
-        map_samples(target, source, (c, inner), channels, |x, _, k| {
-            k.output(x, false)
-        });
-    }
+    f: impl Fn(f32, &Channel) -> f32 + Sync,
+) -> FlexTensor {
+    let (c, inner) = (source.channels, source.inner);
+    let group = c * inner;
+    let chunk = group * (16384 / group).max(1);
+    let xs = source.values();
+    let columns = Columns::of(channels);
+    let fill = |part: usize, ts: &mut [MaybeUninit<f32>]| {
+        let start = part * chunk;
+        let xs = &xs[start..start + ts.len()];
+        if inner == 1 {
+            let k = columns.view(c);
+            for (tr, xr) in ts.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
+                for (ch, (t, &x)) in tr.iter_mut().zip(xr).enumerate() {
+                    t.write(f(x, &k.at(ch)));
+                }
+            }
+        } else {
+            for (r, (tr, xr)) in ts
+                .chunks_exact_mut(inner)
+                .zip(xs.chunks_exact(inner))
+                .enumerate()
+            {
+                let channel = channels[(start / inner + r) % c];
+                for (t, &x) in tr.iter_mut().zip(xr) {
+                    t.write(f(x, &channel));
+                }
+            }
+        }
+    };
+    // SAFETY: each chunk is whole [C, inner] groups of `source`'s values, the same length as
+    // the chunk, so the loops above write every value of it.
+    let values = unsafe { flex_op::fresh_values(xs.len(), chunk, fill) };
+    owned(values, source.shape.clone())
 }
 
 /// A buffer for a result of `planes`' shape holding its values: `planes` itself when it is
@@ -522,8 +561,11 @@ impl NormOps for Flex {
             })
             .collect();
         let channels = Channel::all(&mean, &variance, &gamma, &beta, epsilon);
-        let mut out = owned(vec![0.0; planes.shape.num_elements()], planes.shape.clone());
-        write_output(&mut out, Some(&planes), (c, inner), &channels, activate);
+        let out = if activate {
+            fresh_samples(&planes, &channels, |x, k| k.output(x, true))
+        } else {
+            fresh_samples(&planes, &channels, |x, k| k.output(x, false))
+        };
         (out, flex_vector(mean), flex_vector(variance))
     }
 
@@ -558,7 +600,15 @@ impl NormOps for Flex {
         let (c, inner) = (planes.channels, planes.inner);
         let channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
         let mut out = result_buffer(planes);
-        write_output(&mut out, None, (c, inner), &channels, activate);
+        if activate {
+            map_samples(&mut out, None, (c, inner), &channels, |_, t, k| {
+                k.output(t, true)
+            });
+        } else {
+            map_samples(&mut out, None, (c, inner), &channels, |_, t, k| {
+                k.output(t, false)
+            });
+        }
         out
     }
 }
@@ -618,20 +668,22 @@ impl<B: NormOps> Backward<B, 3> for NormTrainBackward {
     );
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_gamma, node_beta] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let (x, gamma, beta, mean, variance, epsilon, activate) = ops.state;
-        let (x_grad, gamma_grad, beta_grad) =
-            B::norm_train_backward(x, gamma, beta, mean, variance, epsilon, activate, grad);
-        for (node, value) in [
-            (node_x, x_grad),
-            (node_gamma, gamma_grad),
-            (node_beta, beta_grad),
-        ] {
-            if let Some(node) = node {
-                grads.register::<B>(node.id, value);
+        profile::operation(NAME, || {
+            let [node_x, node_gamma, node_beta] = ops.parents;
+            let grad = grads.consume::<B>(&ops.node);
+            let (x, gamma, beta, mean, variance, epsilon, activate) = ops.state;
+            let (x_grad, gamma_grad, beta_grad) =
+                B::norm_train_backward(x, gamma, beta, mean, variance, epsilon, activate, grad);
+            for (node, value) in [
+                (node_x, x_grad),
+                (node_gamma, gamma_grad),
+                (node_beta, beta_grad),
+            ] {
+                if let Some(node) = node {
+                    grads.register::<B>(node.id, value);
+                }
             }
-        }
+        })
     }
 }
 

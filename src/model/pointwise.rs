@@ -14,6 +14,7 @@
 use super::flex_op::{
     self, clouds, contiguous, dims, gemm, owned, products_per_cloud, values, Matrix,
 };
+use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -24,18 +25,23 @@ use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
 
+/// The operation's name in `ccl bench --profile`.
+const NAME: &str = "1×1 convolution";
+
 /// weight · x + bias for every point of every cloud: x [B, C_in, N], weight [C_out, C_in],
 /// bias [C_out] → [B, C_out, N].
 pub fn pointwise(x: Tensor<3>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<3> {
-    if flex_op::serves(&x) {
-        Tensor::from_dispatch(<burn::backend::Dispatch as PointwiseOps>::pointwise(
-            x.into_dispatch(),
-            weight.into_dispatch(),
-            bias.into_dispatch(),
-        ))
-    } else {
-        composed(x, weight, bias)
-    }
+    profile::operation(NAME, || {
+        if flex_op::serves(&x) {
+            Tensor::from_dispatch(<burn::backend::Dispatch as PointwiseOps>::pointwise(
+                x.into_dispatch(),
+                weight.into_dispatch(),
+                bias.into_dispatch(),
+            ))
+        } else {
+            composed(x, weight, bias)
+        }
+    })
 }
 
 /// [`pointwise`] from Burn's tensor ops, on any backend.
@@ -139,20 +145,22 @@ impl<B: PointwiseOps> Backward<B, 3> for PointwiseBackward {
     type State = (FloatTensor<B>, FloatTensor<B>);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_weight, node_bias] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let (x, weight) = ops.state;
-        if node_weight.is_some() || node_bias.is_some() {
-            let (weight_grad, bias_grad) = B::pointwise_params_grad(x, grad.clone());
-            for (node, value) in [(node_weight, weight_grad), (node_bias, bias_grad)] {
-                if let Some(node) = node {
-                    grads.register::<B>(node.id, value);
+        profile::operation(NAME, || {
+            let [node_x, node_weight, node_bias] = ops.parents;
+            let grad = grads.consume::<B>(&ops.node);
+            let (x, weight) = ops.state;
+            if node_weight.is_some() || node_bias.is_some() {
+                let (weight_grad, bias_grad) = B::pointwise_params_grad(x, grad.clone());
+                for (node, value) in [(node_weight, weight_grad), (node_bias, bias_grad)] {
+                    if let Some(node) = node {
+                        grads.register::<B>(node.id, value);
+                    }
                 }
             }
-        }
-        if let Some(node) = node_x {
-            grads.register::<B>(node.id, B::pointwise_input_grad(weight, grad));
-        }
+            if let Some(node) = node_x {
+                grads.register::<B>(node.id, B::pointwise_input_grad(weight, grad));
+            }
+        })
     }
 }
 

@@ -10,6 +10,7 @@
 //! and dtypes take the composition; both give the same numbers (tests below).
 
 use super::flex_op::{self, clouds, contiguous, owned, products_per_cloud, values, Matrix};
+use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -19,17 +20,22 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::tensor::{Shape, Tensor};
 
+/// The operation's name in `ccl bench --profile`.
+const NAME: &str = "NetVLAD weighted sums";
+
 /// Σ_n x[b, :, n] · weights[b, k, n] for every cloud b and cluster k: x [B, D, N],
 /// weights [B, K, N] → [B, D, K].
 pub fn weighted_sums(x: Tensor<3>, weights: Tensor<3>) -> Tensor<3> {
-    if flex_op::serves(&x) {
-        Tensor::from_dispatch(<burn::backend::Dispatch as WeightedSumOps>::weighted_sums(
-            x.into_dispatch(),
-            weights.into_dispatch(),
-        ))
-    } else {
-        composed(x, weights)
-    }
+    profile::operation(NAME, || {
+        if flex_op::serves(&x) {
+            Tensor::from_dispatch(<burn::backend::Dispatch as WeightedSumOps>::weighted_sums(
+                x.into_dispatch(),
+                weights.into_dispatch(),
+            ))
+        } else {
+            composed(x, weights)
+        }
+    })
 }
 
 /// [`weighted_sums`] from Burn's tensor ops, on any backend.
@@ -123,15 +129,17 @@ impl<B: WeightedSumOps> Backward<B, 2> for WeightedSumBackward {
     type State = (FloatTensor<B>, FloatTensor<B>);
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_weights] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let (x, weights) = ops.state;
-        if let Some(node) = node_weights {
-            grads.register::<B>(node.id, B::weighted_sums_weights_grad(x, grad.clone()));
-        }
-        if let Some(node) = node_x {
-            grads.register::<B>(node.id, B::weighted_sums_x_grad(weights, grad));
-        }
+        profile::operation(NAME, || {
+            let [node_x, node_weights] = ops.parents;
+            let grad = grads.consume::<B>(&ops.node);
+            let (x, weights) = ops.state;
+            if let Some(node) = node_weights {
+                grads.register::<B>(node.id, B::weighted_sums_weights_grad(x, grad.clone()));
+            }
+            if let Some(node) = node_x {
+                grads.register::<B>(node.id, B::weighted_sums_x_grad(weights, grad));
+            }
+        })
     }
 }
 

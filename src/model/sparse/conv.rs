@@ -9,17 +9,20 @@
 use super::fused;
 use super::kernel_map::{Bucket, KernelMap, MapKind};
 use super::tensor::SparseTensor;
+use crate::profile;
 use burn::module::{Module, Param};
 use burn::nn::Initializer;
 use burn::tensor::{Device, IndexingUpdateOp, Tensor};
 
 /// out[o] = Σ_δ in[o + δ] · W_δ over the pairs of `map`; `weight`: [k³, C_in, C_out].
 fn convolve(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2> {
-    if fused::serves(&features) {
-        fused::convolve(features, weight, &map.pairs)
-    } else {
-        composed(features, weight, map)
-    }
+    profile::operation("sparse convolution", || {
+        if fused::serves(&features) {
+            fused::convolve(features, weight, &map.pairs)
+        } else {
+            composed(features, weight, map)
+        }
+    })
 }
 
 /// [`convolve`] from Burn's tensor ops, on any backend.
@@ -64,7 +67,7 @@ pub fn sparse_conv(
     } else {
         MapKind::Down
     };
-    let map = x.context.map(x.stride, kernel, kind);
+    let map = profile::operation("kernel maps", || x.context.map(x.stride, kernel, kind));
     SparseTensor {
         features: convolve(x.features.clone(), weight, &map),
         stride: x.stride * stride as i32,
@@ -78,7 +81,9 @@ pub fn sparse_conv_transpose(x: &SparseTensor, weight: Tensor<3>, kernel: usize)
         x.stride >= 2,
         "a transposed convolution needs a downsampled input"
     );
-    let map = x.context.map(x.stride, kernel, MapKind::Up);
+    let map = profile::operation("kernel maps", || {
+        x.context.map(x.stride, kernel, MapKind::Up)
+    });
     SparseTensor {
         features: convolve(x.features.clone(), weight, &map),
         stride: x.stride / 2,

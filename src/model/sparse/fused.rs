@@ -18,6 +18,7 @@
 
 use super::kernel_map::Pairs;
 use crate::model::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
+use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
@@ -257,11 +258,15 @@ impl<B: SparseConvOps> Backward<B, 2> for SparseConvBackward {
         let grad = grads.consume::<B>(&ops.node);
         let (features, weight, pairs) = ops.state;
         if let Some(node) = node_weight {
-            let value = B::sparse_convolve_weight_grad(features, pairs.clone(), grad.clone());
+            let value = profile::operation("sparse convolution: weight gradient", || {
+                B::sparse_convolve_weight_grad(features, pairs.clone(), grad.clone())
+            });
             grads.register::<B>(node.id, value);
         }
         if let Some(node) = node_features {
-            let value = B::sparse_convolve_features_grad(weight, pairs, grad);
+            let value = profile::operation("sparse convolution: input gradient", || {
+                B::sparse_convolve_features_grad(weight, pairs, grad)
+            });
             grads.register::<B>(node.id, value);
         }
     }

@@ -2,8 +2,12 @@
 //! index-adding rows into their cloud, or by padding each cloud's rows into a dense block.
 
 use super::tensor::SparseTensor;
+use crate::profile;
 use burn::module::{Module, Param};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
+
+/// The operations' name in `ccl bench --profile` (their backward is Burn's).
+const POOLING: &str = "per-cloud pooling";
 
 fn batch_index(x: &SparseTensor) -> (Tensor<1, Int>, Vec<usize>) {
     let rows = x.coords().batch_of_rows();
@@ -40,46 +44,50 @@ fn counts_tensor(counts: &[usize], device: &Device) -> Tensor<2> {
 
 /// Mean of each cloud's rows: [B, C].
 pub fn mean_per_cloud(x: &SparseTensor) -> Tensor<2> {
-    let (sums, counts) = sum_per_cloud(x.features.clone(), x);
-    let device = sums.device();
-    sums / counts_tensor(&counts, &device)
+    profile::operation(POOLING, || {
+        let (sums, counts) = sum_per_cloud(x.features.clone(), x);
+        let device = sums.device();
+        sums / counts_tensor(&counts, &device)
+    })
 }
 
 /// Maximum of each cloud's rows: [B, C]. Each cloud's rows are gathered into a block padded
 /// with −∞ rows, then reduced.
 pub fn max_per_cloud(x: &SparseTensor) -> Tensor<2> {
-    let rows = x.coords().batch_of_rows();
-    let b = x.context.batch;
-    let mut members: Vec<Vec<i64>> = vec![vec![]; b];
-    for (r, &cloud) in rows.iter().enumerate() {
-        members[cloud].push(r as i64);
-    }
-    let longest = members.iter().map(Vec::len).max().unwrap_or(0).max(1);
-    let pad = rows.len() as i64;
-    let idx: Vec<i64> = members
-        .iter()
-        .flat_map(|m| {
-            m.iter()
-                .copied()
-                .chain(std::iter::repeat(pad))
-                .take(longest)
-        })
-        .collect();
-    let [_, c] = x.features.dims();
-    let device = x.features.device();
-    let padded = Tensor::cat(
-        vec![
-            x.features.clone(),
-            Tensor::full([1, c], f32::NEG_INFINITY, &device),
-        ],
-        0,
-    );
-    let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [b * longest]), &device);
-    padded
-        .select(0, idx)
-        .reshape([b, longest, c])
-        .max_dim(1)
-        .reshape([b, c])
+    profile::operation(POOLING, || {
+        let rows = x.coords().batch_of_rows();
+        let b = x.context.batch;
+        let mut members: Vec<Vec<i64>> = vec![vec![]; b];
+        for (r, &cloud) in rows.iter().enumerate() {
+            members[cloud].push(r as i64);
+        }
+        let longest = members.iter().map(Vec::len).max().unwrap_or(0).max(1);
+        let pad = rows.len() as i64;
+        let idx: Vec<i64> = members
+            .iter()
+            .flat_map(|m| {
+                m.iter()
+                    .copied()
+                    .chain(std::iter::repeat(pad))
+                    .take(longest)
+            })
+            .collect();
+        let [_, c] = x.features.dims();
+        let device = x.features.device();
+        let padded = Tensor::cat(
+            vec![
+                x.features.clone(),
+                Tensor::full([1, c], f32::NEG_INFINITY, &device),
+            ],
+            0,
+        );
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [b * longest]), &device);
+        padded
+            .select(0, idx)
+            .reshape([b, longest, c])
+            .max_dim(1)
+            .reshape([b, c])
+    })
 }
 
 /// Generalised-mean pooling, (mean of clamp(x, ε)^p)^(1/p) per cloud, with a learnable p.
@@ -102,11 +110,13 @@ impl Gem {
 
     /// x: [M, C] rows of B clouds → [B, C].
     pub fn forward(&self, x: &SparseTensor) -> Tensor<2> {
-        let p = self.p.val().reshape([1, 1]);
-        let powered = (x.features.clone().clamp_min(self.eps).log() * p.clone()).exp(); // x^p
-        let (sums, counts) = sum_per_cloud(powered, x);
-        let device = sums.device();
-        let mean = sums / counts_tensor(&counts, &device);
-        (mean.log() / p).exp() // mean^(1/p)
+        profile::operation(POOLING, || {
+            let p = self.p.val().reshape([1, 1]);
+            let powered = (x.features.clone().clamp_min(self.eps).log() * p.clone()).exp(); // x^p
+            let (sums, counts) = sum_per_cloud(powered, x);
+            let device = sums.device();
+            let mean = sums / counts_tensor(&counts, &device);
+            (mean.log() / p).exp() // mean^(1/p)
+        })
     }
 }

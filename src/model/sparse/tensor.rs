@@ -6,6 +6,7 @@
 
 use super::kernel_map::{KernelMap, MapKind};
 use crate::error::{Error, Result};
+use crate::profile;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -268,40 +269,42 @@ pub fn voxelize(clouds: Tensor<3>, voxel: f32) -> SparseTensor {
 /// of its first point (LifelongPR quantises the prompt with the points), so the prompt's
 /// gradient reaches it through the features.
 pub fn voxelize_prompted(clouds: Tensor<3>, voxel: f32, prompt: Option<Tensor<3>>) -> SparseTensor {
-    let [b, n, _] = clouds.dims();
-    assert!(n > 0, "a batch of clouds with no points");
-    let device = clouds.device();
-    let limit = MAX_VOXEL as f32 * voxel;
-    let flat: Vec<f32> = clouds
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("float clouds");
-    let fix = |v: f32| {
-        if v.is_nan() {
-            0.0
-        } else {
-            v.clamp(-limit, limit)
-        }
-    };
-    let points: Vec<[f32; 3]> = flat
-        .chunks(3)
-        .map(|p| [fix(p[0]), fix(p[1]), fix(p[2])])
-        .collect();
-    let per_cloud: Vec<&[[f32; 3]]> = (0..b).map(|i| &points[i * n..(i + 1) * n]).collect();
-    let (coords, first) =
-        voxel_coords(&per_cloud, voxel).expect("clamped, non-empty clouds quantise");
-    let m = coords.len();
-    let ones = Tensor::from_data(TensorData::new(vec![1.0f32; m], [m, 1]), &device);
-    let features = match prompt {
-        None => ones,
-        Some(p) => {
-            let first: Vec<i64> = first.into_iter().map(|i| i as i64).collect();
-            let index = Tensor::<1, Int>::from_data(TensorData::new(first, [m]), &device);
-            ones + p.reshape([b * n, 1]).select(0, index)
-        }
-    };
-    from_coords(coords, b, features)
+    profile::operation("voxelisation", || {
+        let [b, n, _] = clouds.dims();
+        assert!(n > 0, "a batch of clouds with no points");
+        let device = clouds.device();
+        let limit = MAX_VOXEL as f32 * voxel;
+        let flat: Vec<f32> = clouds
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("float clouds");
+        let fix = |v: f32| {
+            if v.is_nan() {
+                0.0
+            } else {
+                v.clamp(-limit, limit)
+            }
+        };
+        let points: Vec<[f32; 3]> = flat
+            .chunks(3)
+            .map(|p| [fix(p[0]), fix(p[1]), fix(p[2])])
+            .collect();
+        let per_cloud: Vec<&[[f32; 3]]> = (0..b).map(|i| &points[i * n..(i + 1) * n]).collect();
+        let (coords, first) =
+            voxel_coords(&per_cloud, voxel).expect("clamped, non-empty clouds quantise");
+        let m = coords.len();
+        let ones = Tensor::from_data(TensorData::new(vec![1.0f32; m], [m, 1]), &device);
+        let features = match prompt {
+            None => ones,
+            Some(p) => {
+                let first: Vec<i64> = first.into_iter().map(|i| i as i64).collect();
+                let index = Tensor::<1, Int>::from_data(TensorData::new(first, [m]), &device);
+                ones + p.reshape([b * n, 1]).select(0, index)
+            }
+        };
+        from_coords(coords, b, features)
+    })
 }
 
 #[cfg(test)]
