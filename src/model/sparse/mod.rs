@@ -2,6 +2,7 @@
 //! every backend: coordinates and kernel maps on the CPU, features on the device.
 
 pub mod block;
+pub mod cloud_pool;
 pub mod conv;
 pub mod fused;
 pub mod kernel_map;
