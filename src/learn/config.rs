@@ -1,8 +1,9 @@
 //! Training settings, read from the `[training]` table of an experiment file.
 
+use super::adam::FusedAdam;
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::momentum::MomentumConfig;
-use burn::optim::{AdamConfig, AdamWConfig, ModuleOptimizer, SgdConfig};
+use burn::optim::{AdamWConfig, ModuleOptimizer, SgdConfig};
 use serde::{Deserialize, Serialize};
 
 fn default_pairs() -> usize {
@@ -442,7 +443,9 @@ impl OptimizerConfig {
                         .with_dampening(0.0)
                 }))
                 .init(),
-            OptimizerKind::Adam => AdamConfig::new().with_weight_decay(decay).init(),
+            OptimizerKind::Adam => {
+                FusedAdam::init((self.weight_decay > 0.0).then_some(self.weight_decay as f32))
+            }
             OptimizerKind::Adamw => AdamWConfig::new()
                 .with_weight_decay(self.weight_decay as f32)
                 .init(),

@@ -2,6 +2,7 @@
 //! memory bank, distillation), pair batches, augmentation, the input pipeline and optimiser
 //! settings.
 
+pub mod adam;
 pub mod augment;
 pub mod config;
 pub mod contrastive;
