@@ -8,7 +8,7 @@
 //! numbers (test below). Its state is Burn's `AdamState`; other backends, and AMSGrad, take
 //! Burn's Adam itself.
 
-use crate::model::flex_op::{self, contiguous, owned, values};
+use crate::model::flex_op::{self, contiguous, values};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex};
@@ -133,13 +133,9 @@ impl AdamOps for Flex {
         moment_2: FlexTensor,
         c: StepConstants,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let shape = param.layout().shape().clone();
-        let [param, grad, m, v] = [param, grad, moment_1, moment_2].map(contiguous);
-        let (mut new_param, mut new_m, mut new_v) = (
-            values(&param).to_vec(),
-            values(&m).to_vec(),
-            values(&v).to_vec(),
-        );
+        // Written over the parameter and the moments where nothing else holds them.
+        let [mut param, mut m, mut v] = [param, moment_1, moment_2].map(flex_op::writable);
+        let grad = contiguous(grad);
         // As Burn's `AdaptiveMomentum::transform`, in f32.
         let t = c.time as i32;
         let correction_2 = (1.0 - BETA_2.powi(t)).sqrt();
@@ -147,10 +143,11 @@ impl AdamOps for Flex {
         let epsilon = EPSILON * correction_2;
         let first = c.time == 1;
         const CHUNK: usize = 16384;
-        new_param
+        param
+            .storage_mut::<f32>()
             .par_chunks_mut(CHUNK)
-            .zip(new_m.par_chunks_mut(CHUNK))
-            .zip(new_v.par_chunks_mut(CHUNK))
+            .zip(m.storage_mut::<f32>().par_chunks_mut(CHUNK))
+            .zip(v.storage_mut::<f32>().par_chunks_mut(CHUNK))
             .zip(values(&grad).par_chunks(CHUNK))
             .for_each(|(((ps, ms), vs), gs)| {
                 for (((p, m), v), &g) in ps.iter_mut().zip(ms).zip(vs).zip(gs) {
@@ -169,11 +166,7 @@ impl AdamOps for Flex {
                     *p -= update * c.lr;
                 }
             });
-        (
-            owned(new_param, shape.clone()),
-            owned(new_m, shape.clone()),
-            owned(new_v, shape),
-        )
+        (param, m, v)
     }
 }
 

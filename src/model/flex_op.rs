@@ -58,6 +58,21 @@ pub fn contiguous(tensor: FlexTensor) -> FlexTensor {
     }
 }
 
+/// `tensor` itself when a result may be written over it (nothing else holds it, and it is the
+/// whole of its contiguous buffer), else a contiguous copy of it.
+pub fn writable(tensor: FlexTensor) -> FlexTensor {
+    let n = tensor.layout().num_elements();
+    if tensor.is_unique()
+        && tensor.layout().contiguous_offsets() == Some((0, n))
+        && tensor.storage::<f32>().len() == n
+    {
+        tensor
+    } else {
+        let shape = tensor.layout().shape().clone();
+        owned(values(&contiguous(tensor)).to_vec(), shape)
+    }
+}
+
 /// The values of a contiguous f32 tensor.
 pub fn values(tensor: &FlexTensor) -> &[f32] {
     let (start, end) = tensor

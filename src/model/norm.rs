@@ -165,15 +165,6 @@ impl Planes {
         flex_op::values(&self.data)
     }
 
-    /// Whether the result may be written over the data: nothing else holds it, and it is the
-    /// whole of its buffer.
-    fn reusable(&self) -> bool {
-        let n = self.shape.num_elements();
-        self.data.is_unique()
-            && self.data.layout().contiguous_offsets() == Some((0, n))
-            && self.data.storage::<f32>().len() == n
-    }
-
     /// Samples per channel.
     fn count(&self) -> f64 {
         (self.outer * self.inner) as f64
@@ -519,16 +510,6 @@ fn fresh_samples(
     owned(values, source.shape.clone())
 }
 
-/// A buffer for a result of `planes`' shape holding its values: `planes` itself when it is
-/// [reusable](Planes::reusable), else a copy.
-fn result_buffer(planes: Planes) -> FlexTensor {
-    if planes.reusable() {
-        planes.data
-    } else {
-        owned(planes.values().to_vec(), planes.shape.clone())
-    }
-}
-
 impl NormOps for Flex {
     fn norm_train(
         x: FlexTensor,
@@ -599,7 +580,7 @@ impl NormOps for Flex {
         let planes = Planes::new(x);
         let (c, inner) = (planes.channels, planes.inner);
         let channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
-        let mut out = result_buffer(planes);
+        let mut out = flex_op::writable(planes.data);
         if activate {
             map_samples(&mut out, None, (c, inner), &channels, |_, t, k| {
                 k.output(t, true)
@@ -633,7 +614,7 @@ fn train_backward<const ACTIVATE: bool>(
         k.mean_grad = (s / m) as f32;
         k.mean_grad_hat = (sh / m) as f32;
     }
-    let mut x_grad = result_buffer(grads);
+    let mut x_grad = flex_op::writable(grads.data);
     map_samples(
         &mut x_grad,
         Some(&planes),
