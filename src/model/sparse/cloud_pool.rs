@@ -41,6 +41,11 @@ impl CloudRows {
         }
         CloudRows { cloud_of_row, rows }
     }
+
+    /// Each cloud's rows, in order.
+    pub fn rows(&self) -> &[Vec<usize>] {
+        &self.rows
+    }
 }
 
 /// The maximum of each cloud's rows: x [M, C] → [B, C].

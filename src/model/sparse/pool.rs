@@ -73,24 +73,20 @@ pub fn max_per_cloud(x: &SparseTensor) -> Tensor<2> {
 /// [`max_per_cloud`] from Burn's tensor ops, on any backend: each cloud's rows are gathered
 /// into a block padded with −∞ rows, then reduced.
 fn max_composed(x: &SparseTensor) -> Tensor<2> {
-    let rows = x.coords().batch_of_rows();
+    let clouds = cloud_rows(x);
     let b = x.context.batch;
-    let mut members: Vec<Vec<i64>> = vec![vec![]; b];
-    for (r, &cloud) in rows.iter().enumerate() {
-        members[cloud].push(r as i64);
-    }
-    let longest = members.iter().map(Vec::len).max().unwrap_or(0).max(1);
-    let pad = rows.len() as i64;
-    let idx: Vec<i64> = members
+    let longest = clouds.rows().iter().map(Vec::len).max().unwrap_or(0).max(1);
+    let [pad, c] = x.features.dims();
+    let idx: Vec<i64> = clouds
+        .rows()
         .iter()
         .flat_map(|m| {
             m.iter()
-                .copied()
-                .chain(std::iter::repeat(pad))
+                .map(|&r| r as i64)
+                .chain(std::iter::repeat(pad as i64))
                 .take(longest)
         })
         .collect();
-    let [_, c] = x.features.dims();
     let device = x.features.device();
     let padded = Tensor::cat(
         vec![
