@@ -413,6 +413,12 @@ fn channel_sums(
         })
 }
 
+/// Values per task of the per-sample passes: whole [C, inner] groups, at least 16 k values.
+fn task_len(c: usize, inner: usize) -> usize {
+    let group = c * inner;
+    group * (16384 / group).max(1)
+}
+
 /// Sets every value t of `target` ([outer, c, inner]) to f(x, t, channel), x being the same
 /// sample of `source`, or t itself without a source.
 fn map_samples(
@@ -422,9 +428,7 @@ fn map_samples(
     channels: &[Channel],
     f: impl Fn(f32, f32, &Channel) -> f32 + Sync,
 ) {
-    // Whole [C, inner] groups per task, at least 16 k values.
-    let group = c * inner;
-    let rows = group * (16384 / group).max(1);
+    let rows = task_len(c, inner);
     let values = target.storage_mut::<f32>();
     let sources = source.map(Planes::values);
     let columns = Columns::of(channels);
@@ -477,8 +481,7 @@ fn fresh_samples(
     f: impl Fn(f32, &Channel) -> f32 + Sync,
 ) -> FlexTensor {
     let (c, inner) = (source.channels, source.inner);
-    let group = c * inner;
-    let chunk = group * (16384 / group).max(1);
+    let chunk = task_len(c, inner);
     let xs = source.values();
     let columns = Columns::of(channels);
     let fill = |part: usize, ts: &mut [MaybeUninit<f32>]| {
