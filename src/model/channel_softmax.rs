@@ -141,7 +141,7 @@ impl<B: ChannelSoftmaxOps, C: CheckpointStrategy> ChannelSoftmaxOps for Autodiff
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
 
     /// Output and the gradient of x of Σ softmax(s · x) · r.
@@ -170,9 +170,8 @@ mod tests {
             ([1, 64, 129], 60.0),
         ] {
             let (fused, composed) = (run(shape, scale, true), run(shape, scale, false));
-            for (name, (a, b)) in ["output", "x grad"].iter().zip(fused.iter().zip(&composed)) {
-                assert_fused_equals_composed(a, b, &format!("{shape:?} × {scale} {name}"));
-            }
+            let what = format!("{shape:?} × {scale}");
+            assert_all_fused_equal(&["output", "x grad"], &fused, &composed, &what);
         }
     }
 

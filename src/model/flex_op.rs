@@ -265,6 +265,24 @@ pub mod test_tensors {
         t.into_data().try_to_vec::<f32>().unwrap()
     }
 
+    /// [`assert_fused_equals_composed`] for each of several results (output, gradients),
+    /// `names[i]` naming result i in the message after `what`.
+    pub fn assert_all_fused_equal(
+        names: &[&str],
+        fused: &[Vec<f32>],
+        composed: &[Vec<f32>],
+        what: &str,
+    ) {
+        assert_eq!(fused.len(), composed.len(), "{what}");
+        assert!(
+            names.len() >= fused.len(),
+            "{what}: a result without a name"
+        );
+        for (name, (a, b)) in names.iter().zip(fused.iter().zip(composed)) {
+            assert_fused_equals_composed(a, b, &format!("{what} {name}"));
+        }
+    }
+
     /// Asserts that the fused operation's values equal the composition's within 1e-4
     /// (relative above 1), `what` naming the case.
     pub fn assert_fused_equals_composed(fused: &[f32], composed: &[f32], what: &str) {

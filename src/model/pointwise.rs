@@ -200,7 +200,7 @@ impl<B: PointwiseOps, C: CheckpointStrategy> PointwiseOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
 
     /// Output and the gradients of x, weight and bias of Σ conv(x) · r.
@@ -229,12 +229,8 @@ mod tests {
     fn fused_pointwise_convolution_equals_the_composition_forward_and_backward() {
         for shape in [[3, 5, 7, 37], [1, 3, 16, 1000], [4, 64, 32, 129]] {
             let (fused, composed) = (run(shape, true), run(shape, false));
-            for (name, (a, b)) in ["output", "x grad", "weight grad", "bias grad"]
-                .iter()
-                .zip(fused.iter().zip(&composed))
-            {
-                assert_fused_equals_composed(a, b, &format!("{shape:?} {name}"));
-            }
+            let names = ["output", "x grad", "weight grad", "bias grad"];
+            assert_all_fused_equal(&names, &fused, &composed, &format!("{shape:?}"));
         }
     }
 

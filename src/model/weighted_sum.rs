@@ -175,7 +175,9 @@ impl<B: WeightedSumOps, C: CheckpointStrategy> WeightedSumOps for Autodiff<B, C>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use crate::model::flex_op::test_tensors::{
+        assert_all_fused_equal, assert_fused_equals_composed, random, vector,
+    };
     use burn::tensor::Device;
 
     /// Output and the gradients of x and the weights of Σ sums(x, w) · r.
@@ -202,12 +204,8 @@ mod tests {
     fn fused_weighted_sums_equal_the_composition_forward_and_backward() {
         for shape in [[3, 5, 7, 37], [1, 16, 3, 1000], [4, 64, 16, 129]] {
             let (fused, composed) = (run(shape, true), run(shape, false));
-            for (name, (a, b)) in ["output", "x grad", "weights grad"]
-                .iter()
-                .zip(fused.iter().zip(&composed))
-            {
-                assert_fused_equals_composed(a, b, &format!("{shape:?} {name}"));
-            }
+            let names = ["output", "x grad", "weights grad"];
+            assert_all_fused_equal(&names, &fused, &composed, &format!("{shape:?}"));
         }
     }
 

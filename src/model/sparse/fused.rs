@@ -310,7 +310,7 @@ impl<B: SparseConvOps, C: CheckpointStrategy> SparseConvOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use crate::model::sparse::conv::composed;
     use crate::model::sparse::kernel_map::MapKind;
     use crate::model::sparse::{from_coords, Coord};
@@ -394,13 +394,9 @@ mod tests {
                 );
                 assert_eq!(fused[1].is_empty(), !want.0);
                 assert_eq!(fused[2].is_empty(), !want.1);
-                for (name, (a, b)) in ["output", "features grad", "weight grad"]
-                    .iter()
-                    .zip(fused.iter().zip(&composed))
-                {
-                    let what = format!("{kind:?} k={kernel} {want:?} {name}");
-                    assert_fused_equals_composed(a, b, &what);
-                }
+                let names = ["output", "features grad", "weight grad"];
+                let what = format!("{kind:?} k={kernel} {want:?}");
+                assert_all_fused_equal(&names, &fused, &composed, &what);
             }
         }
     }

@@ -151,7 +151,7 @@ impl Gem {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use crate::model::sparse::from_coords;
 
     /// Output and gradients (of x, then of any `params`) of Σ pool(x) · r for x [348, 33]
@@ -179,24 +179,17 @@ mod tests {
         values
     }
 
-    fn agree(fused: Vec<Vec<f32>>, composed: Vec<Vec<f32>>, what: &str) {
-        assert_eq!(fused.len(), composed.len());
-        for (name, (a, b)) in ["output", "x grad", "p grad"]
-            .iter()
-            .zip(fused.iter().zip(&composed))
-        {
-            assert_fused_equals_composed(a, b, &format!("{what}: {name}"));
-        }
-    }
+    const NAMES: [&str; 3] = ["output", "x grad", "p grad"];
 
     #[test]
     fn fused_gem_equals_the_composition_forward_and_backward() {
         // About half the values lie below ε and are clamped.
         for p in [3.0, 1.7] {
             let pool = Gem::new(p, 1e-6, &Device::flex().autodiff());
-            agree(
-                run(|x| pool.forward(x), &[&pool.p]),
-                run(|x| pool.composed(x), &[&pool.p]),
+            assert_all_fused_equal(
+                &NAMES,
+                &run(|x| pool.forward(x), &[&pool.p]),
+                &run(|x| pool.composed(x), &[&pool.p]),
                 &format!("GeM p = {p}"),
             );
         }
@@ -204,6 +197,7 @@ mod tests {
 
     #[test]
     fn fused_maximum_equals_the_composition_forward_and_backward() {
-        agree(run(max_per_cloud, &[]), run(max_composed, &[]), "max");
+        let (fused, composed) = (run(max_per_cloud, &[]), run(max_composed, &[]));
+        assert_all_fused_equal(&NAMES, &fused, &composed, "max");
     }
 }
