@@ -9,7 +9,8 @@
 
 use super::sparse::block::{norm, ResidualBlock};
 use super::sparse::{
-    max_per_cloud, voxelize_prompted, SparseConv3d, SparseConvTranspose3d, SparseTensor,
+    linear_rows, max_per_cloud, voxelize_prompted, SparseConv3d, SparseConvTranspose3d,
+    SparseTensor,
 };
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
@@ -160,7 +161,7 @@ impl LoGG3d {
             let joined = up.map_features(|f| Tensor::cat(vec![f, skip.features.clone()], 1));
             x = stage.run(joined);
         }
-        let per_point = x.map_features(|f| self.head.forward(f)); // [M, 256]
+        let per_point = x.map_features(|f| linear_rows(&self.head, f)); // [M, 256]
         max_per_cloud(&per_point) // [B, 256]
     }
 }

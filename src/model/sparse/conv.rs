@@ -7,12 +7,13 @@
 //! as one operation ([`super::fused`]).
 
 use super::fused;
-use super::kernel_map::{Bucket, KernelMap, MapKind};
+use super::kernel_map::{Bucket, KernelMap, MapKind, Pairs};
 use super::tensor::SparseTensor;
 use crate::profile;
 use burn::module::{Module, Param};
-use burn::nn::Initializer;
+use burn::nn::{Initializer, Linear};
 use burn::tensor::{Device, IndexingUpdateOp, Tensor};
+use std::sync::Arc;
 
 /// out[o] = Σ_δ in[o + δ] · W_δ over the pairs of `map`; `weight`: [k³, C_in, C_out].
 fn convolve(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2> {
@@ -51,6 +52,30 @@ pub(crate) fn composed(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) 
     out.slice([0..map.pairs.out_len, 0..cout]) // [M_out, C_out]
 }
 
+/// features · weight, [M, C_in] · [C_in, C_out]: a 1×1 convolution, or a linear layer over
+/// every row. On flex it is the fused convolution with one offset that pairs every row with
+/// itself (a matmul into a fresh buffer, AVX-512 where the CPU has it), where flex's own
+/// matmul runs AVX2 kernels into a zeroed buffer that it then copies.
+pub fn rows_times(features: Tensor<2>, weight: Tensor<2>) -> Tensor<2> {
+    profile::operation("sparse convolution", || {
+        if fused::serves(&features) {
+            let pairs = Arc::new(Pairs::identity(features.dims()[0]));
+            fused::convolve(features, weight.unsqueeze_dim(0), &pairs)
+        } else {
+            features.matmul(weight)
+        }
+    })
+}
+
+/// `layer` applied to every row of `features`, its product through [`rows_times`].
+pub fn linear_rows(layer: &Linear, features: Tensor<2>) -> Tensor<2> {
+    let out = rows_times(features, layer.weight.val());
+    match &layer.bias {
+        Some(bias) => out + bias.val().unsqueeze_dim(0),
+        None => out,
+    }
+}
+
 /// A sparse convolution of `x` with `weight` [k³, C_in, C_out], stride 1 or 2.
 pub fn sparse_conv(
     x: &SparseTensor,
@@ -60,7 +85,7 @@ pub fn sparse_conv(
 ) -> SparseTensor {
     if kernel == 1 && stride == 1 {
         let [_, cin, cout] = weight.dims();
-        return x.with(x.features.clone().matmul(weight.reshape([cin, cout])));
+        return x.with(rows_times(x.features.clone(), weight.reshape([cin, cout])));
     }
     let kind = if stride == 1 {
         MapKind::Same
@@ -148,5 +173,75 @@ impl SparseConvTranspose3d {
 
     pub fn forward(&self, x: &SparseTensor) -> SparseTensor {
         sparse_conv_transpose(x, self.weight.val(), self.kernel)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use burn::nn::LinearConfig;
+
+    /// Rows for several of the fused product's blocks, and a last block shorter than the rest.
+    const ROWS: usize = 2500;
+
+    #[test]
+    fn rows_times_equals_the_matmul_forward_and_backward() {
+        let train = Device::flex().autodiff();
+        assert!(fused::serves(&random([ROWS, 9], 1, &train)));
+        let run = |fuse: bool, want: (bool, bool)| {
+            let x = random([ROWS, 9], 1, &train);
+            let x = if want.0 { x.require_grad() } else { x };
+            let w = random([9, 13], 2, &train);
+            let w = if want.1 { w.require_grad() } else { w };
+            let out = if fuse {
+                rows_times(x.clone(), w.clone())
+            } else {
+                x.clone().matmul(w.clone())
+            };
+            let r = random(out.dims(), 3, &train);
+            let grads = (out.clone() * r).sum().backward();
+            vec![
+                vector(out.inner()),
+                x.grad(&grads).map(vector).unwrap_or_default(),
+                w.grad(&grads).map(vector).unwrap_or_default(),
+            ]
+        };
+        for want in [(true, true), (true, false), (false, true)] {
+            let fused = run(true, want);
+            assert_eq!(fused[1].is_empty(), !want.0);
+            assert_eq!(fused[2].is_empty(), !want.1);
+            let names = ["output", "features grad", "weight grad"];
+            assert_all_fused_equal(&names, &fused, &run(false, want), &format!("{want:?}"));
+        }
+    }
+
+    #[test]
+    fn linear_rows_equals_the_linear_layer_forward_and_backward() {
+        let train = Device::flex().autodiff();
+        for bias in [true, false] {
+            let layer = LinearConfig::new(9, 13).with_bias(bias).init(&train);
+            let run = |fuse: bool| {
+                let x = random([ROWS, 9], 1, &train).require_grad();
+                let out = if fuse {
+                    linear_rows(&layer, x.clone())
+                } else {
+                    layer.forward(x.clone())
+                };
+                let r = random(out.dims(), 3, &train);
+                let grads = (out.clone() * r).sum().backward();
+                let bias_grad = layer.bias.as_ref().and_then(|b| b.val().grad(&grads));
+                vec![
+                    vector(out.inner()),
+                    vector(x.grad(&grads).unwrap()),
+                    vector(layer.weight.val().grad(&grads).unwrap()),
+                    bias_grad.map(vector).unwrap_or_default(),
+                ]
+            };
+            let fused = run(true);
+            assert_eq!(fused[3].is_empty(), !bias);
+            let names = ["output", "input grad", "weight grad", "bias grad"];
+            assert_all_fused_equal(&names, &fused, &run(false), &format!("bias {bias}"));
+        }
     }
 }

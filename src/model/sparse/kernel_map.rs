@@ -118,6 +118,17 @@ impl Pairs {
             identity,
         }
     }
+
+    /// The map of a 1×1 convolution over `len` rows: one offset, every row paired with itself.
+    pub fn identity(len: usize) -> Pairs {
+        let rows: Vec<i64> = (0..len as i64).collect();
+        Pairs {
+            in_len: len,
+            out_len: len,
+            offsets: vec![(rows.clone(), rows)],
+            identity: Some(0),
+        }
+    }
 }
 
 /// Whether every row of every offset's `side` lies below `len` and appears once.

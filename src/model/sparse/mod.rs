@@ -9,6 +9,9 @@ pub mod kernel_map;
 pub mod pool;
 pub mod tensor;
 
-pub use conv::{sparse_conv, sparse_conv_transpose, SparseConv3d, SparseConvTranspose3d};
+pub use conv::{
+    linear_rows, rows_times, sparse_conv, sparse_conv_transpose, SparseConv3d,
+    SparseConvTranspose3d,
+};
 pub use pool::{max_per_cloud, mean_per_cloud, Gem};
 pub use tensor::{from_coords, quantize, voxelize, voxelize_prompted, Coord, SparseTensor};
