@@ -6,7 +6,8 @@
 //! division, a logarithm and an exponential; on flex that was a quarter of minkloc3d-small's
 //! inference (`ccl bench --profile`). Here its forward is one pass that sums each cloud's
 //! powers (clouds in parallel), and its backward two: each cloud's sums again, then every
-//! row's gradient (rows in parallel). The maximum was composed by padding every cloud's rows
+//! row's gradient (rows in parallel); the powers take vectorised logarithms and exponentials
+//! ([`row_powers`]). The maximum was composed by padding every cloud's rows
 //! into a dense block (a copy and a gather of all rows, then the reduction); here it is one
 //! pass over each cloud's rows, and its backward one pass that finds each maximum's row again
 //! and one that writes the rows' gradients. Other backends and dtypes take the compositions
@@ -24,6 +25,7 @@ use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
 use std::sync::Arc;
+use wide::f32x8;
 
 /// Which cloud each row belongs to, and each cloud's rows.
 #[derive(Debug)]
@@ -58,24 +60,27 @@ pub fn cloud_max(x: Tensor<2>, clouds: Arc<CloudRows>) -> Tensor<2> {
 
 /// GeM of each cloud's rows: x [M, C] → [B, C], `p` [1].
 pub fn gem(x: Tensor<2>, p: Tensor<1>, eps: f64, clouds: Arc<CloudRows>) -> Tensor<2> {
-    Tensor::from_dispatch(<burn::backend::Dispatch as CloudPoolOps>::gem(
+    let (out, _sums) = <burn::backend::Dispatch as CloudPoolOps>::gem(
         x.into_dispatch(),
         p.into_dispatch(),
         eps,
         clouds,
-    ))
+    );
+    Tensor::from_dispatch(out)
 }
 
 /// The fused operations. Only flex implements them (and autodiff over flex).
 #[backend_extension(Flex, Autodiff)]
 pub trait CloudPoolOps: Backend {
-    /// Each cloud's (mean of max(x, eps)^p)^(1/p), [B, C].
+    /// Each cloud's (mean of max(x, eps)^p)^(1/p), [B, C], and the sums the backward takes
+    /// from it, [2, B, C]: Σ v and Σ v·ln x' over each cloud's rows (x' = max(x, eps),
+    /// v = x'^p), so that the backward computes the powers once, not twice.
     fn gem(
         x: FloatTensor<Self>,
         p: FloatTensor<Self>,
         eps: f64,
         clouds: Arc<CloudRows>,
-    ) -> FloatTensor<Self>;
+    ) -> (FloatTensor<Self>, FloatTensor<Self>);
 
     /// Each cloud's maximum of every channel, [B, C] (−∞ for a cloud without rows).
     fn cloud_max(x: FloatTensor<Self>, clouds: Arc<CloudRows>) -> FloatTensor<Self>;
@@ -89,34 +94,79 @@ pub trait CloudPoolOps: Backend {
         grad: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
 
-    /// The gradients of x and p from the forward's `output` and its `grad`.
+    /// The gradients of x and p from the forward's `output`, its `sums` and the output's
+    /// `grad`.
     fn gem_backward(
         x: FloatTensor<Self>,
         p: FloatTensor<Self>,
-        eps: f64,
-        clouds: Arc<CloudRows>,
+        pooling: (f64, Arc<CloudRows>),
         output: FloatTensor<Self>,
+        sums: FloatTensor<Self>,
         grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>);
 }
 
-/// Per channel of one cloud, Σ v and Σ v·ln x' over its rows, x' = max(x, eps), v = x'^p
-/// (computed as exp(p·ln x'), as the composition does).
-fn cloud_sums(xs: &[f32], c: usize, rows: &[usize], p: f32, eps: f32) -> (Vec<f64>, Vec<f64>) {
-    let (mut powers, mut logs) = (vec![0.0f64; c], vec![0.0f64; c]);
-    for &r in rows {
-        for ((s, t), &x) in powers
-            .iter_mut()
-            .zip(&mut logs)
-            .zip(&xs[r * c..(r + 1) * c])
-        {
-            let l = x.max(eps).ln();
-            let v = (l * p).exp();
-            *s += v as f64;
-            *t += (v * l) as f64;
-        }
+/// Values per vector of [`row_powers`].
+const LANES: usize = 8;
+
+/// Rows whose sums [`cloud_sums`] adds in f32 before it adds them to its f64 totals.
+const GROUP: usize = 32;
+
+/// For every x of a row, x' = max(x, eps), its logarithm l and v = x'^p, computed as
+/// exp(p·ln x') (as the composition does), into `v` and `l`. `wide`'s vectorised logarithm
+/// and exponential: libm's scalar `expf` and `logf` were most of the fused GeM's time.
+fn row_powers(row: &[f32], (p, eps): (f32, f32), v: &mut [f32], l: &mut [f32]) {
+    let power = |x: [f32; LANES]| {
+        let ln = f32x8::new(x).max(f32x8::splat(eps)).ln();
+        ((ln * f32x8::splat(p)).exp().to_array(), ln.to_array())
+    };
+    let chunks = row.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for ((x, v), l) in chunks
+        .zip(v.chunks_exact_mut(LANES))
+        .zip(l.chunks_exact_mut(LANES))
+    {
+        let (pv, pl) = power(x.try_into().expect("a chunk of LANES values"));
+        v.copy_from_slice(&pv);
+        l.copy_from_slice(&pl);
     }
-    (powers, logs)
+    if !tail.is_empty() {
+        // The last values, padded with ones, so that they take the same arithmetic.
+        let mut x = [1.0; LANES];
+        x[..tail.len()].copy_from_slice(tail);
+        let (pv, pl) = power(x);
+        let start = row.len() - tail.len();
+        v[start..].copy_from_slice(&pv[..tail.len()]);
+        l[start..].copy_from_slice(&pl[..tail.len()]);
+    }
+}
+
+/// Per channel of one cloud, Σ v and Σ v·ln x' over its rows ([`row_powers`]), in f32 over
+/// groups of [`GROUP`] rows, the groups added in f64.
+fn cloud_sums(xs: &[f32], c: usize, rows: &[usize], power: (f32, f32)) -> (Vec<f64>, Vec<f64>) {
+    let (mut powers, mut log_sums) = (vec![0.0f64; c], vec![0.0f64; c]);
+    let (mut v, mut l) = (vec![0.0f32; c], vec![0.0f32; c]);
+    let (mut group_powers, mut group_logs) = (vec![0.0f32; c], vec![0.0f32; c]);
+    for group in rows.chunks(GROUP) {
+        group_powers.fill(0.0);
+        group_logs.fill(0.0);
+        for &r in group {
+            row_powers(&xs[r * c..(r + 1) * c], power, &mut v, &mut l);
+            for (((s, t), &v), &l) in group_powers.iter_mut().zip(&mut group_logs).zip(&v).zip(&l) {
+                *s += v;
+                *t += v * l;
+            }
+        }
+        powers
+            .iter_mut()
+            .zip(&group_powers)
+            .for_each(|(s, &g)| *s += g as f64);
+        log_sums
+            .iter_mut()
+            .zip(&group_logs)
+            .for_each(|(s, &g)| *s += g as f64);
+    }
+    (powers, log_sums)
 }
 
 fn scalar(t: &FlexTensor) -> f32 {
@@ -186,36 +236,54 @@ impl CloudPoolOps for Flex {
         owned(x_grad, Shape::new([m, c]))
     }
 
-    fn gem(x: FlexTensor, p: FlexTensor, eps: f64, clouds: Arc<CloudRows>) -> FlexTensor {
+    fn gem(
+        x: FlexTensor,
+        p: FlexTensor,
+        eps: f64,
+        clouds: Arc<CloudRows>,
+    ) -> (FlexTensor, FlexTensor) {
         let x = contiguous(x);
-        let c = dims(&x)[1];
+        let (b, c) = (clouds.rows.len(), dims(&x)[1]);
         let (xs, p, eps) = (values(&x), scalar(&p), eps as f32);
-        let mut out = vec![0.0f32; clouds.rows.len() * c];
-        out.par_chunks_mut(c)
-            .zip(&clouds.rows)
-            .for_each(|(out, rows)| {
-                let (powers, _) = cloud_sums(xs, c, rows, p, eps);
-                let n = rows.len().max(1) as f64;
-                for (o, s) in out.iter_mut().zip(powers) {
-                    *o = (((s / n) as f32).ln() / p).exp();
-                }
-            });
-        owned(out, Shape::new([clouds.rows.len(), c]))
+        let per_cloud: Vec<(Vec<f64>, Vec<f64>)> = clouds
+            .rows
+            .par_iter()
+            .map(|rows| cloud_sums(xs, c, rows, (p, eps)))
+            .collect();
+        let mut out = Vec::with_capacity(b * c);
+        let mut sums = vec![0.0f32; 2 * b * c];
+        let (powers, logs) = sums.split_at_mut(b * c);
+        for (k, (rows, (s, t))) in clouds.rows.iter().zip(&per_cloud).enumerate() {
+            let n = rows.len().max(1) as f64;
+            out.extend(s.iter().map(|&s| (((s / n) as f32).ln() / p).exp()));
+            let at = k * c..(k + 1) * c;
+            powers[at.clone()]
+                .iter_mut()
+                .zip(s)
+                .for_each(|(o, &s)| *o = s as f32);
+            logs[at].iter_mut().zip(t).for_each(|(o, &t)| *o = t as f32);
+        }
+        (
+            owned(out, Shape::new([b, c])),
+            owned(sums, Shape::new([2, b, c])),
+        )
     }
 
     fn gem_backward(
         x: FlexTensor,
         p: FlexTensor,
-        eps: f64,
-        clouds: Arc<CloudRows>,
+        pooling: (f64, Arc<CloudRows>),
         output: FlexTensor,
+        sums: FlexTensor,
         grad: FlexTensor,
     ) -> (FlexTensor, FlexTensor) {
         let (x, output, grad) = (contiguous(x), contiguous(output), contiguous(grad));
+        let (sums, (eps, clouds)) = (contiguous(sums), pooling);
         let [m, c] = dims(&x)[..] else {
             unreachable!("GeM pools [M, C] rows")
         };
         let (xs, ys, gs) = (values(&x), values(&output), values(&grad));
+        let (powers, logs) = values(&sums).split_at(ys.len());
         let (p, eps) = (scalar(&p), eps as f32);
         // y = mean^(1/p), mean = s / n, s = Σ v: ∂y/∂x = y · x'^(p−1) / s where x ≥ eps, and
         // ∂y/∂p = y · (Σ v·ln x' / (p·s) − ln(mean) / p²).
@@ -224,14 +292,13 @@ impl CloudPoolOps for Flex {
             .par_iter()
             .enumerate()
             .map(|(b, rows)| {
-                let (powers, logs) = cloud_sums(xs, c, rows, p, eps);
                 let n = rows.len().max(1) as f64;
                 let (y, g) = (&ys[b * c..(b + 1) * c], &gs[b * c..(b + 1) * c]);
                 let mut p_grad = 0.0f64;
                 let scale = (0..c)
                     .map(|ch| {
                         let gy = (g[ch] * y[ch]) as f64;
-                        let (s, t) = (powers[ch], logs[ch]);
+                        let (s, t) = (powers[b * c + ch] as f64, logs[b * c + ch] as f64);
                         p_grad += gy * (t / (p as f64 * s) - (s / n).ln() / (p as f64).powi(2));
                         (gy / s) as f32
                     })
@@ -244,15 +311,18 @@ impl CloudPoolOps for Flex {
             .par_chunks_mut(c)
             .zip(xs.par_chunks(c))
             .zip(&clouds.cloud_of_row)
-            .for_each(|((dx, xr), &b)| {
-                let scale = &per_cloud[b].0;
-                for ((d, &x), &k) in dx.iter_mut().zip(xr).zip(scale) {
-                    if x >= eps {
-                        let v = (x.ln() * p).exp();
-                        *d = k * v / x;
+            .for_each_init(
+                || (vec![0.0f32; c], vec![0.0f32; c]),
+                |(v, l), ((dx, xr), &b)| {
+                    row_powers(xr, (p, eps), v, l);
+                    let scale = &per_cloud[b].0;
+                    for (((d, &x), &k), &v) in dx.iter_mut().zip(xr).zip(scale).zip(v.iter()) {
+                        if x >= eps {
+                            *d = k * v / x;
+                        }
                     }
-                }
-            });
+                },
+            );
         // Summed in cloud order, so the result does not depend on how threads split the work.
         let p_grad = per_cloud.iter().map(|(_, g)| g).sum::<f64>() as f32;
         (
@@ -285,12 +355,12 @@ impl<B: CloudPoolOps> Backward<B, 1> for CloudMaxBackward {
 struct GemBackward;
 
 impl<B: CloudPoolOps> Backward<B, 2> for GemBackward {
-    /// x, p, eps, the clouds' rows, the output.
+    /// x, p, (eps, the clouds' rows), the output, the forward's sums.
     type State = (
         FloatTensor<B>,
         FloatTensor<B>,
-        f64,
-        Arc<CloudRows>,
+        (f64, Arc<CloudRows>),
+        FloatTensor<B>,
         FloatTensor<B>,
     );
 
@@ -298,8 +368,8 @@ impl<B: CloudPoolOps> Backward<B, 2> for GemBackward {
         profile::operation(super::pool::POOLING, || {
             let [node_x, node_p] = ops.parents;
             let grad = grads.consume::<B>(&ops.node);
-            let (x, p, eps, clouds, output) = ops.state;
-            let (x_grad, p_grad) = B::gem_backward(x, p, eps, clouds, output, grad);
+            let (x, p, pooling, output, sums) = ops.state;
+            let (x_grad, p_grad) = B::gem_backward(x, p, pooling, output, sums, grad);
             for (node, value) in [(node_x, x_grad), (node_p, p_grad)] {
                 if let Some(node) = node {
                     grads.register::<B>(node.id, value);
@@ -337,25 +407,31 @@ impl<B: CloudPoolOps, C: CheckpointStrategy> CloudPoolOps for Autodiff<B, C> {
         p: FloatTensor<Self>,
         eps: f64,
         clouds: Arc<CloudRows>,
-    ) -> FloatTensor<Self> {
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
         let (px, pp) = (x.primitive().clone(), p.primitive().clone());
-        let out = B::gem(px.clone(), pp.clone(), eps, clouds.clone());
-        match GemBackward
+        let (out, sums) = B::gem(px.clone(), pp.clone(), eps, clouds.clone());
+        let out = match GemBackward
             .prepare::<C>([x.node(), p.node()])
             .compute_bound()
             .stateful()
         {
-            OpsKind::Tracked(prep) => prep.finish((px, pp, eps, clouds, out.clone()), out),
+            OpsKind::Tracked(prep) => {
+                prep.finish((px, pp, (eps, clouds), out.clone(), sums.clone()), out)
+            }
             OpsKind::UnTracked(prep) => prep.finish(out),
-        }
+        };
+        (
+            out,
+            <Self as burn::backend::AutodiffBackend>::from_inner(sums),
+        )
     }
 
     fn gem_backward(
         _x: FloatTensor<Self>,
         _p: FloatTensor<Self>,
-        _eps: f64,
-        _clouds: Arc<CloudRows>,
+        _pooling: (f64, Arc<CloudRows>),
         _output: FloatTensor<Self>,
+        _sums: FloatTensor<Self>,
         _grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
         unreachable!("the backward of the fused GeM is not differentiated again")
