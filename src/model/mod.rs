@@ -14,6 +14,7 @@ pub mod logg3d;
 pub mod minkloc3d;
 pub mod netvlad;
 pub mod norm;
+pub mod point_max;
 pub mod pointnet;
 pub mod pointnetvlad;
 pub mod pointwise;

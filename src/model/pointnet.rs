@@ -6,6 +6,7 @@
 //! an order of magnitude slower on the CPU backends.
 
 use super::norm::batch_norm;
+use super::point_max::max_over_points;
 use super::pointwise::pointwise;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
@@ -128,9 +129,7 @@ impl TNet {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let [b, _, _] = x.dims();
         let device = x.device();
-        let f = self.points.forward(x); // [B, C, N]
-        let c = f.dims()[1];
-        let pooled = f.max_dim(2).reshape([b, c]); // [B, C]
+        let pooled = max_over_points(self.points.forward(x)); // [B, C]
         let t = self.out.forward(self.global.forward(pooled)); // [B, k·k]
         let eye = Tensor::<2>::eye(self.k, &device).reshape([1, self.k * self.k]);
         (t + eye).reshape([b, self.k, self.k])
