@@ -8,7 +8,7 @@
 //! holds it) and the backward writes the gradient in one pass over a fresh buffer. Other
 //! backends and dtypes take Burn's `max_dim`; both give the same numbers (tests below).
 
-use super::flex_op::{self, clouds, contiguous, owned, values};
+use super::flex_op::{self, clouds, contiguous, dims, owned, values};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -45,8 +45,9 @@ fn composed(x: Tensor<3>) -> Tensor<2> {
 /// The fused operation. Only flex implements it (and autodiff over flex).
 #[backend_extension(Flex, Autodiff)]
 pub trait PointMaxOps: Backend {
-    /// The maxima [B, C], and the point that holds each, [B, C] (an f32 index, exact for
-    /// clouds of up to 2²⁴ points).
+    /// The maxima [B, C] of a non-empty x [B, C, N] ([`max_over_points`] sends only those),
+    /// and the point that holds each, [B, C] (an f32 index, exact for clouds of up to 2²⁴
+    /// points).
     fn point_max(x: FloatTensor<Self>) -> (FloatTensor<Self>, FloatTensor<Self>);
 
     /// The gradient of x, [B, C, `points`], from the maxima's `winners` and `grad`.
@@ -81,8 +82,7 @@ impl PointMaxOps for Flex {
         let x = contiguous(x);
         let [b, c, n] = clouds(&x);
         let (maxima, winners): (Vec<f32>, Vec<f32>) = values(&x)
-            .par_chunks(n.max(1))
-            .take(b * c)
+            .par_chunks(n)
             .map(|row| {
                 let max = row_max(row);
                 let winner = row.iter().position(|&v| v == max).unwrap_or(0);
@@ -96,14 +96,14 @@ impl PointMaxOps for Flex {
     fn point_max_backward(winners: FlexTensor, points: usize, grad: FlexTensor) -> FlexTensor {
         let (winners, grad) = (contiguous(winners), contiguous(grad));
         let (ws, gs) = (values(&winners), values(&grad));
-        let [b, c] = [grad.layout().shape()[0], grad.layout().shape()[1]];
+        let [b, c] = dims(&grad)[..] else {
+            unreachable!("the maxima over points are [B, C]")
+        };
         let mut x_grad = vec![0.0f32; b * c * points];
-        if points > 0 {
-            x_grad
-                .par_chunks_mut(points)
-                .zip(ws.par_iter().zip(gs))
-                .for_each(|(row, (&w, &g))| row[w as usize] = g);
-        }
+        x_grad
+            .par_chunks_mut(points)
+            .zip(ws.par_iter().zip(gs))
+            .for_each(|(row, (&w, &g))| row[w as usize] = g);
         owned(x_grad, Shape::new([b, c, points]))
     }
 }
