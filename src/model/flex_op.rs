@@ -225,6 +225,20 @@ pub unsafe fn fresh_values(
     out
 }
 
+/// Writes `values` as rows of one repeated value each, `row_values[r]` all along row r, and
+/// gives them back initialised.
+pub fn constant_rows<'v>(values: &'v mut [MaybeUninit<f32>], row_values: &[f32]) -> &'v mut [f32] {
+    assert!(!row_values.is_empty() && values.len().is_multiple_of(row_values.len()));
+    let n = values.len() / row_values.len();
+    for (row, &v) in values.chunks_exact_mut(n).zip(row_values) {
+        row.iter_mut().for_each(|x| {
+            x.write(v);
+        });
+    }
+    // SAFETY: the rows cover `values`, and every one of them was written above.
+    unsafe { &mut *(values as *mut [MaybeUninit<f32>] as *mut [f32]) }
+}
+
 /// One product per cloud, `out_b = lhs_b · rhs_b` ([m, k] · [k, n]) for b in 0..clouds, into
 /// a fresh [clouds, m, n] buffer, clouds in parallel; `product(b)` gives the two matrices.
 pub fn products_per_cloud<'s>(

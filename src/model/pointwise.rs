@@ -12,7 +12,8 @@
 //! numbers (tests below).
 
 use super::flex_op::{
-    self, clouds, contiguous, dims, gemm, owned, products_per_cloud, values, Matrix,
+    self, clouds, constant_rows, contiguous, dims, fresh_values, gemm, owned, products_per_cloud,
+    values, Matrix,
 };
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -24,6 +25,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// The operation's name in `ccl bench --profile`.
 const NAME: &str = "1×1 convolution";
@@ -79,19 +81,15 @@ impl PointwiseOps for Flex {
         let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
         let (xs, w, bias) = (values(&x), values(&weight), values(&bias));
-        // Every row starts as its channel's bias (one pass, not a zeroing pass and a fill).
-        let mut out = Vec::with_capacity(b * o * n);
-        for _ in 0..b {
-            for &v in bias {
-                out.extend(std::iter::repeat_n(v, n));
-            }
-        }
-        out.par_chunks_mut(o * n)
-            .zip(xs.par_chunks(i * n))
-            .for_each(|(y, x)| {
-                let (w, x) = (Matrix::row_major(w, i), Matrix::row_major(x, n));
-                gemm(w, x, y, (o, i, n), true);
-            });
+        // Each cloud's rows start as their channel's bias (one pass, not a zeroing pass and a
+        // fill), written by the task that then adds the product, clouds in parallel.
+        let fill = |c: usize, y: &mut [MaybeUninit<f32>]| {
+            let y = constant_rows(y, bias);
+            let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
+            gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
+        };
+        // SAFETY: `constant_rows` writes each cloud's whole chunk.
+        let out = unsafe { fresh_values(b * o * n, o * n, fill) };
         owned(out, Shape::new([b, o, n]))
     }
 
