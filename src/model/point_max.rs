@@ -8,7 +8,9 @@
 //! holds it) and the backward writes the gradient in one pass over a fresh buffer. Other
 //! backends and dtypes take Burn's `max_dim`; both give the same numbers (tests below).
 
-use super::flex_op::{self, clouds, contiguous, dims, owned, values};
+use super::flex_op::{
+    self, clouds, constant_rows, contiguous, dims, fresh_values, owned, values,
+};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -19,6 +21,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Flex, TensorMetadata};
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// The operation's name in `ccl bench --profile`.
 const NAME: &str = "max over points";
@@ -99,11 +102,16 @@ impl PointMaxOps for Flex {
         let [b, c] = dims(&grad)[..] else {
             unreachable!("the maxima over points are [B, C]")
         };
-        let mut x_grad = vec![0.0f32; b * c * points];
-        x_grad
-            .par_chunks_mut(points)
-            .zip(ws.par_iter().zip(gs))
-            .for_each(|(row, (&w, &g))| row[w as usize] = g);
+        // Zeros but at each row's winner, one cloud per task (not a serial zeroing pass first).
+        let zeros = vec![0.0f32; c];
+        let fill = |cloud: usize, rows: &mut [MaybeUninit<f32>]| {
+            let rows = constant_rows(rows, &zeros);
+            for (r, row) in (cloud * c..).zip(rows.chunks_exact_mut(points)) {
+                row[ws[r] as usize] = gs[r];
+            }
+        };
+        // SAFETY: `constant_rows` writes each cloud's whole chunk.
+        let x_grad = unsafe { fresh_values(b * c * points, c * points, fill) };
         owned(x_grad, Shape::new([b, c, points]))
     }
 }
