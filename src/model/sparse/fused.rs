@@ -142,6 +142,31 @@ fn add_products(
         );
 }
 
+/// Rows per part of [`whole_rows_product`]: parts for both cores in a 1×1 convolution's
+/// gradient, each long enough to amortise packing.
+const PART_ROWS: usize = 2048;
+
+/// out = xᵀ · g over all rows ([C_in, M] · [M, C_out]), the rows cut into parts of
+/// [`PART_ROWS`] whose products run in parallel and are summed in part order, so that the sum
+/// does not depend on how threads split the work. As one product it ran on one thread: all of
+/// a 1×1 convolution's weight gradient, most of a stride-1 convolution's.
+fn whole_rows_product((xs, cin): (&[f32], usize), (gs, cout): (&[f32], usize), out: &mut [f32]) {
+    let parts: Vec<Vec<f32>> = xs
+        .par_chunks(PART_ROWS * cin)
+        .zip(gs.par_chunks(PART_ROWS * cout))
+        .map(|(x, g)| {
+            let mut part = vec![0.0; cin * cout];
+            let (a, b) = (Matrix::row_major(x, cin).t(), Matrix::row_major(g, cout));
+            gemm(a, b, &mut part, (cin, x.len() / cin, cout), false);
+            part
+        })
+        .collect();
+    out.fill(0.0);
+    for part in &parts {
+        out.iter_mut().zip(part).for_each(|(o, &v)| *o += v);
+    }
+}
+
 /// The weight of offset `k` as [C_in, C_out], or as its transpose [C_out, C_in].
 fn offset_matrix(
     weight: &[f32],
@@ -228,8 +253,7 @@ impl SparseConvOps for Flex {
             .for_each(|(k, (w_grad, (input, output)))| {
                 if pairs.identity == Some(k) {
                     // Every row pairs with itself: w_grad = xᵀ · g over the whole buffers.
-                    let (a, b) = (Matrix::row_major(xs, cin).t(), Matrix::row_major(gs, cout));
-                    gemm(a, b, w_grad, (cin, pairs.in_len, cout), false);
+                    whole_rows_product((xs, cin), (gs, cout), w_grad);
                     return;
                 }
                 let (mut gathered, mut gathered_grad) = (Vec::new(), Vec::new());
