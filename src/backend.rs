@@ -151,3 +151,24 @@ pub fn gemm_on_calling_threads() {
         std::env::set_var("MATMUL_NUM_THREADS", "1");
     }
 }
+
+/// The stack of rayon's threads once [`run_on_pool`] runs a whole command on one of them: the
+/// main thread's usual 8 MiB, not the 2 MiB of a spawned thread.
+const POOL_STACK: usize = 8 << 20;
+
+/// Runs `command` on a thread of rayon's global pool, the pool over which flex and ccl's own
+/// flex operations split their work. Called from any other thread, every parallel operation
+/// is a hand-off: the caller queues it, sleeps until the pool has finished it and is woken,
+/// and between two operations the pool's threads, finding no work, fall asleep too and must
+/// be woken for the next one. A training step is thousands of such operations (a sparse
+/// convolution is one per kernel offset): logg3d-small's worker threads slept and woke about
+/// 2,500 times a second each, running 0.3 ms at a time, with both cores 19 % idle. On a pool
+/// thread the command takes part in each operation's work itself. Call it from `main`,
+/// before anything has used the pool.
+pub fn run_on_pool<R: Send>(command: impl FnOnce() -> R + Send) -> R {
+    // An error means the pool was already built (not from `main`); it is used as it is.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .stack_size(POOL_STACK)
+        .build_global();
+    rayon::scope(|_| command())
+}

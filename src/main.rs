@@ -721,7 +721,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 fn main() -> std::process::ExitCode {
     ccl::allocator::keep_freed_memory();
     ccl::backend::gemm_on_calling_threads();
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    match ccl::backend::run_on_pool(|| run(cli)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             let causes: Vec<String> = e.chain().map(|c| c.to_string()).collect();
