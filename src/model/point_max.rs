@@ -8,9 +8,7 @@
 //! holds it) and the backward writes the gradient in one pass over a fresh buffer. Other
 //! backends and dtypes take Burn's `max_dim`; both give the same numbers (tests below).
 
-use super::flex_op::{
-    self, clouds, constant_rows, contiguous, dims, fresh_values, owned, values,
-};
+use super::flex_op::{self, clouds, constant_rows, contiguous, dims, fresh_values, owned, values};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
