@@ -6,8 +6,9 @@
 //! whole gather per bucket. Allocating, zeroing and copying those buffers took about a third
 //! of a MinkLoc3D training step. Here the pairs of one offset are cut into blocks that stay in
 //! cache: each block gathers its rows, multiplies them by the offset's weight matrix and adds
-//! the products straight into the output rows. Within one offset no output row repeats, so
-//! the blocks of an offset run in parallel without locks; offsets follow one another. The
+//! the products straight into the output rows. The output rows are cut into parts
+//! ([`super::row_parts`]), and one task per part runs every offset for its own rows, so tasks
+//! write disjoint rows without locks and each row sums its offsets in offset order. The
 //! backward runs the same loop with the roles of input and output swapped (input gradient)
 //! and sums gathered-input × gathered-gradient products per offset (weight gradient). The
 //! centre offset of a stride-1 map pairs every row with itself: its products are plain
@@ -79,7 +80,7 @@ pub trait SparseConvOps: Backend {
 #[derive(Clone, Copy)]
 struct SharedRows(*mut f32);
 
-// SAFETY: blocks write disjoint rows (see `add_products`).
+// SAFETY: tasks write disjoint rows (see `add_products`).
 unsafe impl Send for SharedRows {}
 unsafe impl Sync for SharedRows {}
 
@@ -104,42 +105,36 @@ fn gather(src: &[f32], width: usize, rows: &[i64], buffer: &mut Vec<f32>) {
     }
 }
 
-/// dst[to[j]] += src[from[j]] · matrix for every j, `matrix`: [src width, dst width]. Rows of
-/// `to` must be distinct: blocks of pairs run in parallel and write their rows unguarded.
-fn add_products(
+/// dst[to[j]] += src[from[j]] · matrix for every j, `matrix`: [src width, dst width], in
+/// blocks of [`BLOCK`] pairs on the calling thread, `buffers` reused from block to block.
+///
+/// # Safety
+/// Every row of `to` lies inside `dst`, and no other thread reads or writes those rows
+/// meanwhile.
+unsafe fn add_products(
     (src, src_width): (&[f32], usize),
-    (dst, dst_width): (&mut [f32], usize),
+    (dst, dst_width): (SharedRows, usize),
     (from, to): (&[i64], &[i64]),
     matrix: Matrix,
+    (gathered, products): &mut (Vec<f32>, Vec<f32>),
 ) {
-    assert_eq!(from.len(), to.len());
-    assert!(to
-        .iter()
-        .all(|&r| (r as usize + 1) * dst_width <= dst.len()));
-    let rows = SharedRows(dst.as_mut_ptr());
-    from.par_chunks(BLOCK)
-        .zip(to.par_chunks(BLOCK))
-        .for_each_init(
-            || (Vec::new(), Vec::new()),
-            |(gathered, products), (from, to)| {
-                gather(src, src_width, from, gathered);
-                products.resize(from.len() * dst_width, 0.0);
-                let a = Matrix::row_major(gathered, src_width);
-                gemm(
-                    a,
-                    matrix,
-                    products,
-                    (from.len(), src_width, dst_width),
-                    false,
-                );
-                for (&r, p) in to.iter().zip(products.chunks_exact(dst_width)) {
-                    // SAFETY: `r` is in bounds (asserted above) and no other block of this call
-                    // holds it: the rows of `to` are distinct (`Pairs` checks it when built).
-                    let row = unsafe { rows.row(r as usize, dst_width) };
-                    row.iter_mut().zip(p).for_each(|(d, &v)| *d += v);
-                }
-            },
+    for (from, to) in from.chunks(BLOCK).zip(to.chunks(BLOCK)) {
+        gather(src, src_width, from, gathered);
+        products.resize(from.len() * dst_width, 0.0);
+        let a = Matrix::row_major(gathered, src_width);
+        gemm(
+            a,
+            matrix,
+            products,
+            (from.len(), src_width, dst_width),
+            false,
         );
+        for (&r, p) in to.iter().zip(products.chunks_exact(dst_width)) {
+            // SAFETY: the caller's promise for the rows of `to`.
+            let row = unsafe { dst.row(r as usize, dst_width) };
+            row.iter_mut().zip(p).for_each(|(d, &v)| *d += v);
+        }
+    }
 }
 
 /// Rows per part of [`whole_rows_product`]: parts for both cores in a 1×1 convolution's
@@ -205,22 +200,29 @@ fn add_all_offsets(
         Some(k) => flex_op::products_by_rows(values(&src), matrix(k), (rows, src_width, dst_width)),
         None => vec![0.0; rows * dst_width],
     };
-    for (k, (input, output)) in pairs.offsets.iter().enumerate() {
-        if pairs.identity == Some(k) {
-            continue;
-        }
-        let (from, to) = if backward {
-            (output, input)
-        } else {
-            (input, output)
-        };
-        add_products(
-            (values(&src), src_width),
-            (&mut dst, dst_width),
-            (from, to),
-            matrix(k),
-        );
-    }
+    // One task per part of the destination rows, each running every other offset for its
+    // own rows, offsets in order.
+    let parts = pairs.row_parts(backward);
+    let rows_of = SharedRows(dst.as_mut_ptr());
+    (0..parts.parts).into_par_iter().for_each_init(
+        || (Vec::new(), Vec::new()),
+        |buffers, p| {
+            for (k, grouped) in parts.offsets.iter().enumerate() {
+                let (from, to) = grouped.part(p);
+                // SAFETY: `RowParts` checked that every row of `to` lies below `rows`, and
+                // part p's rows belong to part p alone.
+                unsafe {
+                    add_products(
+                        (values(&src), src_width),
+                        (rows_of, dst_width),
+                        (from, to),
+                        matrix(k),
+                        buffers,
+                    )
+                };
+            }
+        },
+    );
     owned(dst, Shape::new([rows, dst_width]))
 }
 

@@ -6,6 +6,7 @@
 //! grid. (A hash lookup per (output, offset) cost about twice as much; the tests keep it as
 //! the reference.)
 
+use super::row_parts::RowParts;
 use super::tensor::{key_shift, CoordSet};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
@@ -98,6 +99,10 @@ pub struct Pairs {
     /// The offset that pairs every row with itself, if one does: the centre of a stride-1
     /// map. Its products are one matmul of the whole buffers, with no gather or scatter.
     pub identity: Option<usize>,
+    /// The other offsets' pairs grouped by part of the output rows (the forward) and of the
+    /// input rows (the features' gradient), each built on first use.
+    by_output: OnceLock<RowParts>,
+    by_input: OnceLock<RowParts>,
 }
 
 impl Pairs {
@@ -116,6 +121,8 @@ impl Pairs {
             out_len,
             offsets,
             identity,
+            by_output: OnceLock::new(),
+            by_input: OnceLock::new(),
         }
     }
 
@@ -127,7 +134,29 @@ impl Pairs {
             out_len: len,
             offsets: vec![(rows.clone(), rows)],
             identity: Some(0),
+            by_output: OnceLock::new(),
+            by_input: OnceLock::new(),
         }
+    }
+
+    /// The pairs of every offset but the identity grouped by part of the rows they write:
+    /// the input rows when `into_input` (the features' gradient), else the output rows.
+    pub fn row_parts(&self, into_input: bool) -> &RowParts {
+        let (cell, rows) = match into_input {
+            true => (&self.by_input, self.in_len),
+            false => (&self.by_output, self.out_len),
+        };
+        cell.get_or_init(|| {
+            let pairs: Vec<(&[i64], &[i64])> = self
+                .offsets
+                .iter()
+                .map(|(i, o)| match into_input {
+                    true => (&o[..], &i[..]),
+                    false => (&i[..], &o[..]),
+                })
+                .collect();
+            RowParts::new(&pairs, rows, |k| self.identity == Some(k))
+        })
     }
 }
 

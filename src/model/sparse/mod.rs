@@ -7,6 +7,7 @@ pub mod conv;
 pub mod fused;
 pub mod kernel_map;
 pub mod pool;
+pub mod row_parts;
 pub mod tensor;
 
 pub use conv::{
