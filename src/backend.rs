@@ -160,11 +160,11 @@ const POOL_STACK: usize = 8 << 20;
 /// flex operations split their work. Called from any other thread, every parallel operation
 /// is a hand-off: the caller queues it, sleeps until the pool has finished it and is woken,
 /// and between two operations the pool's threads, finding no work, fall asleep too and must
-/// be woken for the next one. A training step is thousands of such operations (a sparse
-/// convolution is one per kernel offset): logg3d-small's worker threads slept and woke about
-/// 2,500 times a second each, running 0.3 ms at a time, with both cores 19 % idle. On a pool
-/// thread the command takes part in each operation's work itself. Call it from `main`,
-/// before anything has used the pool.
+/// be woken for the next one. A training step is thousands of such operations: in
+/// logg3d-small's, the pool's two threads slept and woke about 2,500 times a second each,
+/// running 0.3 ms at a time, and both cores were 19 % idle. On a pool thread the command
+/// takes part in each operation's work itself (the same bench: a sixth of the sleeps). Call
+/// it from `main`, before anything has used the pool.
 pub fn run_on_pool<R: Send>(command: impl FnOnce() -> R + Send) -> R {
     // An error means the pool was already built (not from `main`); it is used as it is.
     let _ = rayon::ThreadPoolBuilder::new()
