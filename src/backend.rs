@@ -163,7 +163,7 @@ const POOL_STACK: usize = 8 << 20;
 /// be woken for the next one. A training step is thousands of such operations: in
 /// logg3d-small's, the pool's two threads slept and woke about 2,500 times a second each,
 /// running 0.3 ms at a time, and both cores were 19 % idle. On a pool thread the command
-/// takes part in each operation's work itself (the same bench: a sixth of the sleeps). Call
+/// takes part in each operation's work itself (the same bench: a fifth of the sleeps). Call
 /// it from `main`, before anything has used the pool.
 pub fn run_on_pool<R: Send>(command: impl FnOnce() -> R + Send) -> R {
     // An error means the pool was already built (not from `main`); it is used as it is.
