@@ -22,6 +22,8 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
+use std::ops::{Add, Mul, Sub};
+use wide::f32x8;
 
 use super::flex_op::{self, owned};
 
@@ -189,30 +191,101 @@ fn flex_vector(values: Vec<f32>) -> FlexTensor {
     owned(values, Shape::new([n]))
 }
 
-const LANES: usize = 16;
+/// A number, or a vector of [`VECTOR`] numbers: the arithmetic of the terms that
+/// [`channel_sums`] adds up, written once for both.
+trait Lanes: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> {
+    fn splat(v: f32) -> Self;
+    /// `g` where `y > 0`, else 0 (NaN included).
+    fn where_positive(y: Self, g: Self) -> Self;
+}
 
-/// Σ f(x, g) over two equally long rows, in 16 f32 lanes so that it vectorises; `f` must be
-/// a small closure over scalars.
-#[inline(always)]
-fn row_sums(xs: &[f32], gs: &[f32], f: impl Fn(f32, f32) -> (f32, f32)) -> (f64, f64) {
-    let (mut a, mut b) = ([0.0f32; LANES], [0.0f32; LANES]);
-    let (xc, gc) = (xs.chunks_exact(LANES), gs.chunks_exact(LANES));
-    let (xr, gr) = (xc.remainder(), gc.remainder());
-    for (x, g) in xc.zip(gc) {
-        for l in 0..LANES {
-            let (u, v) = f(x[l], g[l]);
-            a[l] += u;
-            b[l] += v;
+impl Lanes for f32 {
+    #[inline(always)]
+    fn splat(v: f32) -> f32 {
+        v
+    }
+
+    #[inline(always)]
+    fn where_positive(y: f32, g: f32) -> f32 {
+        if y > 0.0 {
+            g
+        } else {
+            0.0
         }
     }
-    let mut sa: f64 = a.iter().map(|&v| v as f64).sum();
-    let mut sb: f64 = b.iter().map(|&v| v as f64).sum();
+}
+
+impl Lanes for f32x8 {
+    #[inline(always)]
+    fn splat(v: f32) -> f32x8 {
+        f32x8::splat(v)
+    }
+
+    #[inline(always)]
+    fn where_positive(y: f32x8, g: f32x8) -> f32x8 {
+        y.simd_gt(f32x8::ZERO).select(g, f32x8::ZERO)
+    }
+}
+
+/// The two terms of every sample that a [`channel_sums`] pass adds up, per channel.
+trait Terms: Sync {
+    fn of<L: Lanes>(&self, x: L, g: L, channel: &Channel) -> (L, L);
+}
+
+/// Values per vector of [`row_sums`].
+const VECTOR: usize = 8;
+
+/// Sums per row in [`row_sums`], each over every LANES-th value.
+const LANES: usize = 2 * VECTOR;
+
+/// Σ terms(x, g) over two equally long rows of one channel, in [`LANES`] f32 sums (two
+/// vectors), then added in f64. Written with explicit vectors: from scalar code the compiler
+/// paired each lane's two terms in one vector and went through the lanes one by one, a fifth
+/// of a pointnetvlad-small training step's batch norm.
+#[inline(always)]
+fn row_sums(xs: &[f32], gs: &[f32], terms: &impl Terms, channel: &Channel) -> (f64, f64) {
+    let (mut a, mut b) = ([f32x8::ZERO; 2], [f32x8::ZERO; 2]);
+    let (xc, gc) = (xs.chunks_exact(LANES), gs.chunks_exact(LANES));
+    let (xr, gr) = (xc.remainder(), gc.remainder());
+    let vector = |v: &[f32]| f32x8::new(v.try_into().expect("a vector's values"));
+    for (x, g) in xc.zip(gc) {
+        for h in 0..2 {
+            let lanes = h * VECTOR..(h + 1) * VECTOR;
+            let (u, v) = terms.of(vector(&x[lanes.clone()]), vector(&g[lanes]), channel);
+            a[h] += u;
+            b[h] += v;
+        }
+    }
+    let total = |s: [f32x8; 2]| -> f64 { s.iter().flat_map(|v| v.to_array()).map(f64::from).sum() };
+    let (mut sa, mut sb) = (total(a), total(b));
     for (&x, &g) in xr.iter().zip(gr) {
-        let (u, v) = f(x, g);
+        let (u, v) = terms.of(x, g, channel);
         sa += u as f64;
         sb += v as f64;
     }
     (sa, sb)
+}
+
+/// The batch's moments about each channel's shift (its `mean` field): (x − shift, its square).
+struct Moments;
+
+impl Terms for Moments {
+    #[inline(always)]
+    fn of<L: Lanes>(&self, x: L, _: L, k: &Channel) -> (L, L) {
+        let d = x - L::splat(k.mean);
+        (d, d * d)
+    }
+}
+
+/// The backward's sums: the gradient that passed ReLU (when `ACTIVATE`), and it times x̂.
+struct GradientSums<const ACTIVATE: bool>;
+
+impl<const ACTIVATE: bool> Terms for GradientSums<ACTIVATE> {
+    #[inline(always)]
+    fn of<L: Lanes>(&self, x: L, g: L, k: &Channel) -> (L, L) {
+        let d = k.passed(x, g, ACTIVATE);
+        (d, d * k.hat(x))
+    }
 }
 
 /// The per-channel constants of one normalisation: x̂ = (x − mean)·inv_std, the output
@@ -266,17 +339,17 @@ impl Channel {
     }
 
     #[inline(always)]
-    fn hat(&self, x: f32) -> f32 {
-        (x - self.mean) * self.inv_std
+    fn hat<L: Lanes>(&self, x: L) -> L {
+        (x - L::splat(self.mean)) * L::splat(self.inv_std)
     }
 
     /// The upstream gradient `g` where the output was not cut by ReLU, else 0.
     #[inline(always)]
-    fn passed(&self, x: f32, g: f32, activate: bool) -> f32 {
-        if !activate || x * self.scale + self.offset > 0.0 {
-            g
+    fn passed<L: Lanes>(&self, x: L, g: L, activate: bool) -> L {
+        if activate {
+            L::where_positive(x * L::splat(self.scale) + L::splat(self.offset), g)
         } else {
-            0.0
+            g
         }
     }
 }
@@ -354,7 +427,7 @@ fn channel_sums(
     x: &Planes,
     g: &Planes,
     channels: &[Channel],
-    f: impl Fn(f32, f32, &Channel) -> (f32, f32) + Sync,
+    terms: impl Terms,
 ) -> (Vec<f64>, Vec<f64>) {
     let (c, inner) = (x.channels, x.inner);
     let (xv, gv) = (x.values(), g.values());
@@ -377,8 +450,9 @@ fn channel_sums(
                     ga.fill(0.0);
                     gb.fill(0.0);
                     for (xr, gr) in xg.chunks_exact(c).zip(gg.chunks_exact(c)) {
+                        let (xr, gr) = (&xr[..c], &gr[..c]);
                         for ch in 0..c {
-                            let (u, v) = f(xr[ch], gr[ch], &k.at(ch));
+                            let (u, v) = terms.of(xr[ch], gr[ch], &k.at(ch));
                             ga[ch] += u;
                             gb[ch] += v;
                         }
@@ -395,8 +469,7 @@ fn channel_sums(
                     .enumerate()
                 {
                     let ch = k % c;
-                    let channel = channels[ch];
-                    let (u, v) = row_sums(xr, gr, |x, g| f(x, g, &channel));
+                    let (u, v) = row_sums(xr, gr, &terms, &channels[ch]);
                     a[ch] += u;
                     b[ch] += v;
                 }
@@ -443,6 +516,7 @@ fn map_samples(
                 match xs {
                     Some(xs) => {
                         for (tr, xr) in ts.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
+                            let (tr, xr) = (&mut tr[..c], &xr[..c]);
                             for ch in 0..c {
                                 tr[ch] = f(xr[ch], tr[ch], &k.at(ch));
                             }
@@ -450,8 +524,9 @@ fn map_samples(
                     }
                     None => {
                         for tr in ts.chunks_exact_mut(c) {
-                            for (ch, t) in tr.iter_mut().enumerate() {
-                                *t = f(*t, *t, &k.at(ch));
+                            let tr = &mut tr[..c];
+                            for ch in 0..c {
+                                tr[ch] = f(tr[ch], tr[ch], &k.at(ch));
                             }
                         }
                     }
@@ -490,8 +565,9 @@ fn fresh_samples(
         if inner == 1 {
             let k = columns.view(c);
             for (tr, xr) in ts.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
-                for (ch, (t, &x)) in tr.iter_mut().zip(xr).enumerate() {
-                    t.write(f(x, &k.at(ch)));
+                let (tr, xr) = (&mut tr[..c], &xr[..c]);
+                for ch in 0..c {
+                    tr[ch].write(f(xr[ch], &k.at(ch)));
                 }
             }
         } else {
@@ -530,10 +606,7 @@ impl NormOps for Flex {
                 ..Channel::default()
             })
             .collect();
-        let (shifted, squares) = channel_sums(&planes, &planes, &shifts, |x, _, k| {
-            let d = x - k.mean;
-            (d, d * d)
-        });
+        let (shifted, squares) = channel_sums(&planes, &planes, &shifts, Moments);
         let m = planes.count();
         let mean: Vec<f32> = (0..c)
             .map(|ch| (shifts[ch].mean as f64 + shifted[ch] / m) as f32)
@@ -608,10 +681,8 @@ fn train_backward<const ACTIVATE: bool>(
     let (c, inner) = (planes.channels, planes.inner);
     let mut channels = Channel::all(&vector(&mean), &vector(&variance), &gamma, &beta, epsilon);
     let grads = Planes::new(grad);
-    let (sum_grad, sum_grad_hat) = channel_sums(&planes, &grads, &channels, |x, g, k| {
-        let d = k.passed(x, g, ACTIVATE);
-        (d, d * k.hat(x))
-    });
+    let (sum_grad, sum_grad_hat) =
+        channel_sums(&planes, &grads, &channels, GradientSums::<ACTIVATE>);
     let m = planes.count();
     for (k, (s, sh)) in channels.iter_mut().zip(sum_grad.iter().zip(&sum_grad_hat)) {
         k.mean_grad = (s / m) as f32;
