@@ -116,9 +116,7 @@ impl PointwiseOps for Flex {
             .map(|(dw, (x, g))| {
                 let (g_rows, xt) = (Matrix::row_major(g, n), Matrix::row_major(x, n).t());
                 gemm(g_rows, xt, dw, (o, n, i), false);
-                g.chunks_exact(n)
-                    .map(|row| row.iter().map(|&v| v as f64).sum())
-                    .collect()
+                row_totals(g, n)
             })
             .collect();
         let mut weight_grad = vec![0.0f32; o * i];
@@ -133,6 +131,36 @@ impl PointwiseOps for Flex {
             owned(bias_grad, Shape::new([o])),
         )
     }
+}
+
+/// Rows whose totals [`row_totals`] runs side by side.
+const SIDE_BY_SIDE: usize = 8;
+
+/// The f64 total of every row of `n` values, each added up in order along its row, as
+/// `Iterator::sum` does (from −0). Rows go [`SIDE_BY_SIDE`] at a time: one row's sum is a
+/// chain of dependent additions, each waiting for the last, and a 1×1 convolution's bias
+/// gradient spent most of its time waiting (5 % of a pointnetvlad-small training step);
+/// eight independent chains keep the adder busy and give the same sums.
+fn row_totals(rows: &[f32], n: usize) -> Vec<f64> {
+    let mut totals = vec![-0.0f64; rows.len() / n];
+    for (block, sums) in rows
+        .chunks(SIDE_BY_SIDE * n)
+        .zip(totals.chunks_mut(SIDE_BY_SIDE))
+    {
+        if let Ok(sums) = <&mut [f64; SIDE_BY_SIDE]>::try_from(&mut *sums) {
+            let block = &block[..SIDE_BY_SIDE * n];
+            for j in 0..n {
+                for (r, sum) in sums.iter_mut().enumerate() {
+                    *sum += block[r * n + j] as f64;
+                }
+            }
+        } else {
+            for (row, sum) in block.chunks_exact(n).zip(sums) {
+                *sum = row.iter().map(|&v| v as f64).sum();
+            }
+        }
+    }
+    totals
 }
 
 #[derive(Debug)]
@@ -200,6 +228,25 @@ mod tests {
     use super::*;
     use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
+
+    #[test]
+    fn row_totals_are_the_plain_sums_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (rows, n) in [(19, 37), (8, 1), (3, 1024), (16, 5)] {
+            // Values over many magnitudes, so that the order of the additions shows.
+            let mut values: Vec<f32> = (0..rows * n)
+                .map(|_| r.gen_range(-1.0f32..1.0) * 10f32.powi(r.gen_range(-8..8)))
+                .collect();
+            values[..n].fill(-0.0);
+            let plain: Vec<f64> = values
+                .chunks_exact(n)
+                .map(|row| row.iter().map(|&v| v as f64).sum())
+                .collect();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&row_totals(&values, n)), bits(&plain), "{rows} × {n}");
+        }
+    }
 
     /// Output and the gradients of x, weight and bias of Σ conv(x) · r.
     fn run([b, i, o, n]: [usize; 4], fuse: bool) -> [Vec<f32>; 4] {
