@@ -524,9 +524,8 @@ fn map_samples(
                     }
                     None => {
                         for tr in ts.chunks_exact_mut(c) {
-                            let tr = &mut tr[..c];
-                            for ch in 0..c {
-                                tr[ch] = f(tr[ch], tr[ch], &k.at(ch));
+                            for (ch, t) in tr[..c].iter_mut().enumerate() {
+                                *t = f(*t, *t, &k.at(ch));
                             }
                         }
                     }
