@@ -23,14 +23,15 @@ fn time<const D: usize>(shape: [usize; D], train: bool) -> (f64, f64) {
     for i in 0..21 {
         // A tensor of its own, which inference normalises in place.
         let x = x.clone().add_scalar(0.0);
-        let x = if train { x.require_grad() } else { x };
+        // Training keeps x for its gradient; inference hands it over, as a network does.
+        let kept = train.then(|| x.clone().require_grad());
+        let input = kept.clone().unwrap_or(x);
         let start = Instant::now();
-        let y = ccl::model::norm::batch_norm(&bn, x.clone(), true);
+        let y = ccl::model::norm::batch_norm(&bn, input, true);
         let f = start.elapsed().as_secs_f64();
-        let loss = if train { Some(y.sum()) } else { None };
         let start = Instant::now();
-        if let Some(loss) = loss {
-            let grads = loss.backward();
+        if let Some(x) = kept {
+            let grads = y.sum().backward();
             let _ = x.grad(&grads);
         }
         if i > 0 {
