@@ -30,11 +30,23 @@ pub struct Grouped {
 
 impl Grouped {
     /// Groups `(from, to)` into `parts` parts of the destination rows, `rows_per_part` rows
-    /// each.
-    fn new(from: &[i64], to: &[i64], (parts, rows_per_part): (usize, usize)) -> Grouped {
+    /// each, of `rows` rows in all.
+    ///
+    /// # Panics
+    /// When a destination row is not below `rows`.
+    fn new(
+        from: &[i64],
+        to: &[i64],
+        rows: usize,
+        (parts, rows_per_part): (usize, usize),
+    ) -> Grouped {
         let part = |t: i64| t as usize / rows_per_part;
         let mut starts = vec![0; parts + 1];
         for &t in to {
+            assert!(
+                (t as usize) < rows,
+                "a destination row lies outside its rows"
+            );
             starts[part(t) + 1] += 1;
         }
         for p in 0..parts {
@@ -77,18 +89,12 @@ impl RowParts {
     /// (which then have no pairs in any part).
     ///
     /// # Panics
-    /// When a destination row is not below `rows`.
+    /// When a destination row of an offset it groups is not below `rows`.
     pub fn new(
         pairs: &[(&[i64], &[i64])],
         rows: usize,
         skip: impl Fn(usize) -> bool + Sync,
     ) -> RowParts {
-        assert!(
-            pairs
-                .iter()
-                .all(|(_, to)| to.iter().all(|&t| (t as usize) < rows)),
-            "a destination row lies outside its rows"
-        );
         let grouped = (0..pairs.len()).filter(|&k| !skip(k));
         let (count, total) = grouped.fold((0, 0), |(n, sum), k| (n + 1, sum + pairs[k].1.len()));
         let parts = (total / count.max(1) / PAIRS_PER_PART)
@@ -100,7 +106,7 @@ impl RowParts {
             .enumerate()
             .map(|(k, (from, to))| match skip(k) {
                 true => Grouped::default(),
-                false => Grouped::new(from, to, (parts, rows_per_part)),
+                false => Grouped::new(from, to, rows, (parts, rows_per_part)),
             })
             .collect();
         RowParts { parts, offsets }
@@ -110,6 +116,14 @@ impl RowParts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[should_panic(expected = "a destination row lies outside its rows")]
+    fn a_destination_row_outside_the_rows_is_refused() {
+        // Row 10 of 10 rows: refused with the reason, before it is counted into a part.
+        let (from, to) = (vec![0, 1], vec![2, 10]);
+        RowParts::new(&[(&from, &to)], 10, |_| false);
+    }
 
     #[test]
     fn each_part_holds_the_pairs_of_its_rows_in_their_order_and_nothing_is_lost() {
