@@ -195,7 +195,7 @@ fn flex_vector(values: Vec<f32>) -> FlexTensor {
 /// [`channel_sums`] adds up, written once for both.
 trait Lanes: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> {
     fn splat(v: f32) -> Self;
-    /// `g` where `y > 0`, else 0 (NaN included).
+    /// `g` where `y > 0`, else 0 (also where `y` is NaN).
     fn where_positive(y: Self, g: Self) -> Self;
 }
 
@@ -240,8 +240,8 @@ const LANES: usize = 2 * VECTOR;
 
 /// Σ terms(x, g) over two equally long rows of one channel, in [`LANES`] f32 sums (two
 /// vectors), then added in f64. Written with explicit vectors: from scalar code the compiler
-/// paired each lane's two terms in one vector and went through the lanes one by one, a fifth
-/// of a pointnetvlad-small training step's batch norm.
+/// paired each lane's two terms in one vector and went through the lanes one by one, about
+/// 40 ms of a pointnetvlad-small training step (`ccl bench --profile`).
 #[inline(always)]
 fn row_sums(xs: &[f32], gs: &[f32], terms: &impl Terms, channel: &Channel) -> (f64, f64) {
     let (mut a, mut b) = ([f32x8::ZERO; 2], [f32x8::ZERO; 2]);
