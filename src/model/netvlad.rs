@@ -3,8 +3,8 @@
 //! cluster centres, normalise, project to the output size and gate.
 
 use super::channel_softmax::channel_softmax;
+use super::conv_norm::pointwise_norm;
 use super::norm::batch_norm;
-use super::pointwise::pointwise;
 use super::weighted_sum::weighted_sums;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer};
@@ -86,8 +86,9 @@ impl NetVlad {
         let k = self.clusters;
         // The soft assignment's logits are a 1×1 convolution with the weights [K, D], no bias.
         let no_bias = Tensor::zeros([k], &x.device());
-        let logits = pointwise(x.clone(), self.assignment.val().transpose(), no_bias); // [B, K, N]
-        let assign = channel_softmax(batch_norm(&self.assignment_norm, logits, false)); // [B, K, N]
+        let weights = (self.assignment.val().transpose(), no_bias);
+        let logits = pointwise_norm(x.clone(), weights, &self.assignment_norm, false); // [B, K, N]
+        let assign = channel_softmax(logits); // [B, K, N]
         let mass = assign.clone().sum_dim(2).reshape([b, 1, k]); // [B, 1, K]
         let anchor = mass * self.centres.val().unsqueeze_dim::<3>(0); // [B, D, K]
         let vlad = weighted_sums(x, assign) - anchor; // [B, D, K]

@@ -60,7 +60,7 @@ pub trait PointMaxOps: Backend {
 }
 
 /// The largest value of a row (NaN never wins), in 16 lanes so that the loop vectorises.
-fn row_max(row: &[f32]) -> f32 {
+pub fn row_max(row: &[f32]) -> f32 {
     const LANES: usize = 16;
     let mut lanes = [f32::NEG_INFINITY; LANES];
     let chunks = row.chunks_exact(LANES);

@@ -5,8 +5,8 @@
 //! max-pooling over the points reduces the contiguous last axis — over the middle axis it was
 //! an order of magnitude slower on the CPU backends.
 
+use super::conv_norm::{pointwise_norm, pointwise_norm_max};
 use super::norm::batch_norm;
-use super::point_max::max_over_points;
 use super::pointwise::pointwise;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
@@ -36,6 +36,17 @@ impl PointwiseConv {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         pointwise(x, self.weight.val(), self.bias.val())
     }
+
+    /// `relu(bn(self(x)))` when `activate`, else `bn(self(x))`; in inference one convolution
+    /// with `bn` folded in.
+    pub fn forward_normalised(&self, x: Tensor<3>, bn: &BatchNorm, activate: bool) -> Tensor<3> {
+        pointwise_norm(x, (self.weight.val(), self.bias.val()), bn, activate)
+    }
+
+    /// Each channel's maximum over the points of `relu(bn(self(x)))`, [B, C_out].
+    pub fn forward_normalised_max(&self, x: Tensor<3>, bn: &BatchNorm) -> Tensor<2> {
+        pointwise_norm_max(x, (self.weight.val(), self.bias.val()), bn)
+    }
 }
 
 /// 1×1 conv → BatchNorm → ReLU for each consecutive pair of `widths`.
@@ -61,9 +72,18 @@ impl SharedMlp {
     /// [B, C_in, N] → [B, C_out, N].
     pub fn forward(&self, mut x: Tensor<3>) -> Tensor<3> {
         for (layer, norm) in self.layers.iter().zip(&self.norms) {
-            x = batch_norm(norm, layer.forward(x), true);
+            x = layer.forward_normalised(x, norm, true);
         }
         x
+    }
+
+    /// Each channel's maximum over the points of [`SharedMlp::forward`], [B, C_out].
+    pub fn forward_max(&self, mut x: Tensor<3>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        for (layer, norm) in self.layers[..last].iter().zip(&self.norms) {
+            x = layer.forward_normalised(x, norm, true);
+        }
+        self.layers[last].forward_normalised_max(x, &self.norms[last])
     }
 }
 
@@ -129,7 +149,7 @@ impl TNet {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let [b, _, _] = x.dims();
         let device = x.device();
-        let pooled = max_over_points(self.points.forward(x)); // [B, C]
+        let pooled = self.points.forward_max(x); // [B, C]
         let t = self.out.forward(self.global.forward(pooled)); // [B, k·k]
         let eye = Tensor::<2>::eye(self.k, &device).reshape([1, self.k * self.k]);
         (t + eye).reshape([b, self.k, self.k])

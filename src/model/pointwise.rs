@@ -15,6 +15,7 @@ use super::flex_op::{
     self, clouds, constant_rows, contiguous, dims, fresh_values, gemm, owned, products_per_cloud,
     values, Matrix,
 };
+use super::point_max::row_max;
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -63,6 +64,23 @@ pub trait PointwiseOps: Backend {
         bias: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
 
+    /// `relu(weight · x + bias)` when `activate`, else the plain output, for inference: it has
+    /// no backward ([`super::conv_norm`] calls it off the autodiff device only).
+    fn pointwise_inference(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        activate: bool,
+    ) -> FloatTensor<Self>;
+
+    /// Each channel's maximum over the points of `relu(weight · x + bias)`, [B, C_out], for
+    /// inference: the output is never written out whole.
+    fn pointwise_max_inference(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
     /// The gradient of x, [B, C_in, N], from the output's `grad`.
     fn pointwise_input_grad(
         weight: FloatTensor<Self>,
@@ -78,19 +96,38 @@ pub trait PointwiseOps: Backend {
 
 impl PointwiseOps for Flex {
     fn pointwise(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
+        affine_per_cloud(x, weight, bias, false)
+    }
+
+    fn pointwise_inference(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        activate: bool,
+    ) -> FlexTensor {
+        affine_per_cloud(x, weight, bias, activate)
+    }
+
+    fn pointwise_max_inference(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
         let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
         let (xs, w, bias) = (values(&x), values(&weight), values(&bias));
-        // Each cloud's rows start as their channel's bias (one pass, not a zeroing pass and a
-        // fill), written by the task that then adds the product, clouds in parallel.
-        let fill = |c: usize, y: &mut [MaybeUninit<f32>]| {
-            let y = constant_rows(y, bias);
-            let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
-            gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
-        };
-        // SAFETY: `constant_rows` writes each cloud's whole chunk.
-        let out = unsafe { fresh_values(b * o * n, o * n, fill) };
-        owned(out, Shape::new([b, o, n]))
+        let mut maxima = vec![0.0f32; b * o];
+        maxima
+            .par_chunks_mut(o)
+            .enumerate()
+            .for_each(|(c, maxima)| {
+                // One cloud's output at a time, read back while it is in cache.
+                let mut y = Vec::with_capacity(o * n);
+                let y = constant_rows(&mut y.spare_capacity_mut()[..o * n], bias);
+                let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
+                gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
+                for (m, row) in maxima.iter_mut().zip(y.chunks_exact(n)) {
+                    // The maximum of the rectified row: ReLU keeps the order of its values.
+                    *m = row_max(row).max(0.0);
+                }
+            });
+        owned(maxima, Shape::new([b, o]))
     }
 
     fn pointwise_input_grad(weight: FlexTensor, grad: FlexTensor) -> FlexTensor {
@@ -131,6 +168,32 @@ impl PointwiseOps for Flex {
             owned(bias_grad, Shape::new([o])),
         )
     }
+}
+
+/// weight · x + bias for every cloud, then ReLU when `activate`, clouds in parallel. Each
+/// cloud's rows start as their channel's bias (one pass, not a zeroing pass and a fill),
+/// written by the task that then adds the product and, while the cloud's output is still in
+/// cache, cuts it at zero.
+fn affine_per_cloud(
+    x: FlexTensor,
+    weight: FlexTensor,
+    bias: FlexTensor,
+    activate: bool,
+) -> FlexTensor {
+    let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
+    let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
+    let (xs, w, bias) = (values(&x), values(&weight), values(&bias));
+    let fill = |c: usize, y: &mut [MaybeUninit<f32>]| {
+        let y = constant_rows(y, bias);
+        let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
+        gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
+        if activate {
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+    };
+    // SAFETY: `constant_rows` writes each cloud's whole chunk.
+    let out = unsafe { fresh_values(b * o * n, o * n, fill) };
+    owned(out, Shape::new([b, o, n]))
 }
 
 /// Rows whose totals [`row_totals`] runs side by side.
@@ -206,6 +269,23 @@ impl<B: PointwiseOps, C: CheckpointStrategy> PointwiseOps for Autodiff<B, C> {
             OpsKind::Tracked(prep) => prep.finish((px, pw), out),
             OpsKind::UnTracked(prep) => prep.finish(out),
         }
+    }
+
+    fn pointwise_inference(
+        _x: FloatTensor<Self>,
+        _weight: FloatTensor<Self>,
+        _bias: FloatTensor<Self>,
+        _activate: bool,
+    ) -> FloatTensor<Self> {
+        unreachable!("the 1×1 convolution with a folded BatchNorm serves inference only")
+    }
+
+    fn pointwise_max_inference(
+        _x: FloatTensor<Self>,
+        _weight: FloatTensor<Self>,
+        _bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        unreachable!("the 1×1 convolution with a folded BatchNorm serves inference only")
     }
 
     fn pointwise_input_grad(
