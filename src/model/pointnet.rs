@@ -7,7 +7,6 @@
 
 use super::conv_norm::{pointwise_norm, pointwise_norm_max};
 use super::norm::batch_norm;
-use super::pointwise::pointwise;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
@@ -33,17 +32,13 @@ impl PointwiseConv {
         }
     }
 
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        pointwise(x, self.weight.val(), self.bias.val())
-    }
-
-    /// `relu(bn(self(x)))` when `activate`, else `bn(self(x))`; in inference one convolution
-    /// with `bn` folded in.
+    /// `relu(bn(W · x + b))` when `activate`, else `bn(W · x + b)`; in inference one
+    /// convolution with `bn` folded in.
     pub fn forward_normalised(&self, x: Tensor<3>, bn: &BatchNorm, activate: bool) -> Tensor<3> {
         pointwise_norm(x, (self.weight.val(), self.bias.val()), bn, activate)
     }
 
-    /// Each channel's maximum over the points of `relu(bn(self(x)))`, [B, C_out].
+    /// Each channel's maximum over the points of `relu(bn(W · x + b))`, [B, C_out].
     pub fn forward_normalised_max(&self, x: Tensor<3>, bn: &BatchNorm) -> Tensor<2> {
         pointwise_norm_max(x, (self.weight.val(), self.bias.val()), bn)
     }

@@ -9,7 +9,9 @@
 //! 118 GFLOP/s on the same layer); the backward runs the transposed products per cloud and
 //! sums the weight and bias gradients in cloud order, so the result does not depend on how
 //! threads split the work. Other backends and dtypes take the composition; both give the same
-//! numbers (tests below).
+//! numbers (tests below). Inference takes two variants without a backward, through
+//! [`super::conv_norm`]: one that also applies ReLU, one that max-pools each cloud's output
+//! over its points; both finish a cloud's output while it is in cache.
 
 use super::flex_op::{
     self, clouds, constant_rows, contiguous, dims, fresh_values, gemm, owned, products_per_cloud,
