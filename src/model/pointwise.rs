@@ -121,9 +121,11 @@ impl PointwiseOps for Flex {
             .for_each(|(c, maxima)| {
                 // One cloud's output at a time, read back while it is in cache.
                 let mut y = Vec::with_capacity(o * n);
-                let y = constant_rows(&mut y.spare_capacity_mut()[..o * n], bias);
-                let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
-                gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
+                let y = cloud_affine(
+                    (xs, w, bias),
+                    (c, o, i, n),
+                    &mut y.spare_capacity_mut()[..o * n],
+                );
                 for (m, row) in maxima.iter_mut().zip(y.chunks_exact(n)) {
                     // The maximum of the rectified row: ReLU keeps the order of its values.
                     *m = row_max(row).max(0.0);
@@ -172,10 +174,22 @@ impl PointwiseOps for Flex {
     }
 }
 
-/// weight · x + bias for every cloud, then ReLU when `activate`, clouds in parallel. Each
-/// cloud's rows start as their channel's bias (one pass, not a zeroing pass and a fill),
-/// written by the task that then adds the product and, while the cloud's output is still in
-/// cache, cuts it at zero.
+/// Cloud `c`'s weight · x + bias, [C_out, N], into `y`, which need not be initialised: its
+/// rows start as their channel's bias (one pass, not a zeroing pass and a fill) and take the
+/// product in place.
+fn cloud_affine<'y>(
+    (xs, w, bias): (&[f32], &[f32], &[f32]),
+    (c, o, i, n): (usize, usize, usize, usize),
+    y: &'y mut [MaybeUninit<f32>],
+) -> &'y mut [f32] {
+    let y = constant_rows(y, bias);
+    let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
+    gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
+    y
+}
+
+/// weight · x + bias for every cloud, then ReLU when `activate`, clouds in parallel: each
+/// task writes its cloud's output and, while it is still in cache, cuts it at zero.
 fn affine_per_cloud(
     x: FlexTensor,
     weight: FlexTensor,
@@ -186,14 +200,12 @@ fn affine_per_cloud(
     let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
     let (xs, w, bias) = (values(&x), values(&weight), values(&bias));
     let fill = |c: usize, y: &mut [MaybeUninit<f32>]| {
-        let y = constant_rows(y, bias);
-        let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
-        gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
+        let y = cloud_affine((xs, w, bias), (c, o, i, n), y);
         if activate {
             y.iter_mut().for_each(|v| *v = v.max(0.0));
         }
     };
-    // SAFETY: `constant_rows` writes each cloud's whole chunk.
+    // SAFETY: `cloud_affine` writes each cloud's whole chunk.
     let out = unsafe { fresh_values(b * o * n, o * n, fill) };
     owned(out, Shape::new([b, o, n]))
 }
