@@ -337,6 +337,89 @@ fn every_method_trains_a_continual_step() {
     }
 }
 
+/// Every float tensor of a module, in the order the module visits them (two modules built
+/// alike share no ids).
+fn ordered_values<M: Module>(m: &M) -> Vec<Vec<f32>> {
+    #[derive(Default)]
+    struct Ordered(Vec<Vec<f32>>);
+    impl ModuleVisitor for Ordered {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let v = param.val().into_data().convert::<f32>();
+            self.0.push(v.try_into_vec().unwrap());
+        }
+    }
+    let mut v = Ordered::default();
+    m.visit(&mut v);
+    v.0
+}
+
+/// The runner lets cells share their first step when strategy and settings agree on what a
+/// first step reads (`Strategy::first_step`, `TrainingConfig::first_step`). Strategies and
+/// settings that differ only elsewhere train the same first step, to the last bit; a change
+/// to what a first step reads changes it.
+#[test]
+fn a_first_step_reads_only_what_its_fingerprint_keeps() {
+    use ccl::learn::config::{AllRows, KdWeighting, Selection};
+    use ccl::learn::strategy::{Distillation, Memory, Strategy};
+    let set = toy_set(8);
+    let train = |strategy: Strategy, config: &TrainingConfig| {
+        let device = flex().autodiff();
+        let b = init_backbone(backbone("pointnetvlad-small").unwrap(), &device, 3);
+        let student = Encoder::new(b, strategy.projector, &device);
+        let mut learner = ContinualLearner::new(student, strategy, config.clone(), 256, &device);
+        let log = learner.train_step(&set, 0, 7, false).unwrap();
+        (log.losses, ordered_values(&learner.student.valid()))
+    };
+    let base = config("[contrastive]\nnegatives = 8\ncontinual_negatives = 8");
+    // Every setting that acts from the second step on, changed.
+    let mut later = base.clone();
+    later.continual_epochs = Some(3);
+    later.optimizer.continual_learning_rate = Some(0.5);
+    later.contrastive.continual_negatives = Negatives::Every(AllRows::All);
+    later.memory.pairs = 2;
+    later.memory.pairs_per_batch = Some(1);
+    later.memory.selection = Selection::Greedy;
+    later.distillation.temperature = 0.5;
+    later.distillation.weighting = KdWeighting::Sigmoid;
+    later.distillation.structure_weight = 1.0;
+    later.prompt.epochs = Some(5);
+    // And the other objective's settings.
+    let mut triplet_later = later.clone();
+    triplet_later.contrastive.negatives = Negatives::Count(12);
+    triplet_later.contrastive.temperature = 0.5;
+    let mut contrastive_later = later;
+    contrastive_later.margin = 0.7;
+    contrastive_later.swap = true;
+    let fine_tuning = method("fine-tuning").unwrap();
+    let ccl = method("ccl").unwrap();
+    let contrastive_alone = Strategy {
+        memory: Memory::None,
+        distillation: Distillation::None,
+        ..ccl
+    };
+    for (a, b, later) in [
+        (fine_tuning, method("lifelongpr").unwrap(), &triplet_later),
+        (fine_tuning, method("incloud").unwrap(), &triplet_later),
+        (contrastive_alone, ccl, &contrastive_later),
+    ] {
+        assert_eq!(a.first_step(), b.first_step());
+        assert_eq!(base.first_step(a.objective), later.first_step(b.objective));
+        assert_eq!(train(a, &base), train(b, later), "{a:?} against {b:?}");
+    }
+    // What a first step reads moves it.
+    let mut margin = base.clone();
+    margin.margin = 0.7;
+    let mut negatives = base.clone();
+    negatives.contrastive.negatives = Negatives::Count(12);
+    for (s, changed) in [(fine_tuning, &margin), (ccl, &negatives)] {
+        assert_ne!(
+            base.first_step(s.objective),
+            changed.first_step(s.objective)
+        );
+        assert_ne!(train(s, &base).0, train(s, changed).0, "{s:?}");
+    }
+}
+
 /// LifelongPR's prompt: absent in the first step; from the second on, the prompt-only stage
 /// leaves the backbone as it was, the two-stage schedule trains both (the prompt only in its
 /// own stage), one stage trains both together.

@@ -52,6 +52,33 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         e.contains("--variant f: not one of the experiment's variants (a, lifelongpr, e, joint)"),
         "{e}"
     );
+    // LifelongPR's first step is fine-tuning's (its memory, distillation and prompt start at
+    // the second): it is copied from cell a, LifelongPR's own memory is filled from it, and the
+    // cell ends as it does trained alone, its greedy memory's scores included.
+    let log = std::fs::read_to_string(out.join("log.txt")).unwrap();
+    assert!(
+        log.contains(
+            "lifelongpr / pointnetvlad-small / seed 1: step 1 (oxford) has the settings of"
+        ) && log.contains("a__pointnetvlad-small__s1's first step"),
+        "{log}"
+    );
+    assert_eq!(cells[1].recall_matrix[0], cells[0].recall_matrix[0]);
+    let elsewhere = tempfile::tempdir().unwrap();
+    let mut alone = options(elsewhere.path(), "alone");
+    alone.data_root = tmp.path().join("data");
+    alone.variants = vec!["lifelongpr".into()];
+    let (alone_out, trained) = run(&smoke_experiment(), &alone).unwrap();
+    let alone_log = std::fs::read_to_string(alone_out.join("log.txt")).unwrap();
+    assert!(!alone_log.contains("has the settings of"), "{alone_log}");
+    assert_eq!(trained[0].recall_matrix, cells[1].recall_matrix);
+    assert_eq!(trained[0].memory, cells[1].memory);
+    let memory = |root: &Path, k: usize| {
+        let cell = root.join("cells/lifelongpr__pointnetvlad-small__s1");
+        std::fs::read(cell.join(format!("step{k}.memory.json"))).unwrap()
+    };
+    for k in 0..4 {
+        assert_eq!(memory(&alone_out, k), memory(&out, k), "step {k}");
+    }
     for c in &cells {
         assert_eq!(c.environments, ["oxford", "dcc", "riverside", "inhouse"]);
         assert_eq!(

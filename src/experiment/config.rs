@@ -209,6 +209,18 @@ impl Variant {
         self.name.strip_suffix(point.as_str()).unwrap_or(&self.name)
     }
 
+    /// This variant as its first step sees it: the parts that start later at their defaults
+    /// ([`Strategy::first_step`]).
+    pub fn first_step(&self) -> Variant {
+        let s = self.strategy().first_step();
+        Variant {
+            memory: s.memory,
+            distillation: s.distillation,
+            prompt: s.prompt,
+            ..self.clone()
+        }
+    }
+
     /// The parts of the learner this variant declares.
     pub fn strategy(&self) -> Strategy {
         Strategy {

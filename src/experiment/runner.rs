@@ -261,6 +261,18 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
             let training = exp.training_for(variant, name);
             for &seed in &exp.seeds {
                 for on in &trained_on {
+                    let input = FingerprintInput {
+                        exp: &exp,
+                        variant,
+                        training: &training,
+                        backbone: name,
+                        seed,
+                        trained_on: on.as_deref(),
+                        protocol: &fingerprint_protocol,
+                        benchmark: &benchmark,
+                        split,
+                        backend: opts.backend,
+                    };
                     let ctx = CellContext {
                         exp: &exp,
                         variant,
@@ -281,18 +293,8 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         log: &log,
                         progress: opts.progress,
                         training: training.clone(),
-                        fingerprint: cell_fingerprint(&FingerprintInput {
-                            exp: &exp,
-                            variant,
-                            training: &training,
-                            backbone: name,
-                            seed,
-                            trained_on: on.as_deref(),
-                            protocol: &fingerprint_protocol,
-                            benchmark: &benchmark,
-                            split,
-                            backend: opts.backend,
-                        }),
+                        fingerprint: cell_fingerprint(&input),
+                        first_step: first_step_fingerprint(&input, &envs[0].spec.name),
                     };
                     grid.push((selected(variant, name, seed), ctx));
                 }
@@ -396,9 +398,13 @@ struct CellContext<'a> {
     training: crate::learn::config::TrainingConfig,
     /// Everything that determines the cell's numbers (not its name), as `cell.toml`.
     fingerprint: String,
+    /// Everything that determines its first step, as `first-step.toml` (none for a cell whose
+    /// first step trains nothing or everything at once).
+    first_step: Option<String>,
 }
 
 /// Everything a cell's numbers depend on.
+#[derive(Clone, Copy)]
 struct FingerprintInput<'a> {
     exp: &'a Experiment,
     variant: &'a Variant,
@@ -454,6 +460,27 @@ fn cell_fingerprint(f: &FingerprintInput) -> String {
     .expect("fingerprint serialises")
 }
 
+/// The settings a cell's first step depends on, as TOML: its fingerprint with the variant
+/// and training settings as a first step reads them ([`Variant::first_step`],
+/// [`TrainingConfig::first_step`]) and the environment it trains on. Cells that differ only
+/// in what acts from the second step on (memory, distillation, prompt, continual rates)
+/// share it. `None` for an untrained row and for joint training.
+///
+/// [`TrainingConfig::first_step`]: crate::learn::config::TrainingConfig::first_step
+fn first_step_fingerprint(f: &FingerprintInput, first_environment: &str) -> Option<String> {
+    if f.trained_on == Some(UNTRAINED) || f.variant.joint {
+        return None;
+    }
+    let variant = f.variant.first_step();
+    let training = f.training.first_step(f.variant.objective);
+    Some(cell_fingerprint(&FingerprintInput {
+        variant: &variant,
+        training: &training,
+        trained_on: Some(f.trained_on.unwrap_or(first_environment)),
+        ..*f
+    }))
+}
+
 /// The folder name of a cell under `cells/`.
 pub fn cell_name(variant: &str, backbone: &str, seed: u64, trained_on: Option<&str>) -> String {
     match trained_on {
@@ -487,29 +514,70 @@ fn finished_steps(dir: &Path, total: usize) -> usize {
         .count()
 }
 
+/// The other cell folders of every results folder beside `c`'s (same parent), its own included.
+fn other_cells(c: &CellContext) -> Vec<PathBuf> {
+    let Some(results_root) = c.dir.parent().and_then(Path::parent).and_then(Path::parent) else {
+        return vec![];
+    };
+    let Ok(experiments) = std::fs::read_dir(results_root) else {
+        return vec![];
+    };
+    experiments
+        .flatten()
+        .filter_map(|e| std::fs::read_dir(e.path().join("cells")).ok())
+        .flat_map(|cells| cells.flatten().map(|cell| cell.path()))
+        .filter(|dir| *dir != c.dir)
+        .collect()
+}
+
 /// A cell of a sibling results folder (same parent) with the same fingerprint and more
 /// finished steps than `c`'s, if any.
 fn reusable_cell(c: &CellContext, total: usize) -> Option<PathBuf> {
-    let results_root = c.dir.parent()?.parent()?.parent()?;
     let own = finished_steps(&c.dir, total);
-    let mut best: Option<(usize, PathBuf)> = None;
-    for experiment in std::fs::read_dir(results_root).ok()?.flatten() {
-        let Ok(cells) = std::fs::read_dir(experiment.path().join("cells")) else {
-            continue;
-        };
-        for cell in cells.flatten() {
-            let dir = cell.path();
-            if dir == c.dir {
-                continue;
-            }
-            let same = has_fingerprint(&dir, &c.fingerprint);
-            let steps = finished_steps(&dir, total);
-            if same && steps > own && best.as_ref().is_none_or(|(b, _)| steps > *b) {
-                best = Some((steps, dir));
-            }
+    other_cells(c)
+        .into_iter()
+        .filter(|dir| has_fingerprint(dir, &c.fingerprint))
+        .map(|dir| (finished_steps(&dir, total), dir))
+        .filter(|(steps, _)| *steps > own)
+        .max_by_key(|(steps, _)| *steps)
+        .map(|(_, dir)| dir)
+}
+
+/// A cell whose first step has `c`'s settings and is finished, checkpoint included.
+fn first_step_source(c: &CellContext) -> Option<PathBuf> {
+    let first_step = c.first_step.as_ref()?;
+    other_cells(c).into_iter().find(|dir| {
+        let files = step_files(dir, 0);
+        std::fs::read_to_string(dir.join(FIRST_STEP)).is_ok_and(|f| f == *first_step)
+            && files.checkpoint.is_file()
+            && files.row.is_file()
+    })
+}
+
+/// Where a cell folder keeps its first step's fingerprint.
+const FIRST_STEP: &str = "first-step.toml";
+
+/// Takes step 0 from `from`, whose first step has `c`'s settings: its checkpoint, head and
+/// recall row. The memory it leaves behind is `c`'s own policy's, filled from that checkpoint
+/// as if `c` had trained it.
+fn share_first_step(c: &CellContext, from: &Path) -> Result<()> {
+    let (source, own) = (step_files(from, 0), step_files(&c.dir, 0));
+    for (a, b) in [
+        (&source.checkpoint, &own.checkpoint),
+        (&source.meta, &own.meta),
+        (&source.head, &own.head),
+    ] {
+        if a.is_file() {
+            std::fs::copy(a, b).at(b)?;
         }
     }
-    best.map(|(_, dir)| dir)
+    let mut record = read_record(&source.row)?;
+    let mut memory = MemoryBank::new(c.training.memory.pairs);
+    let model = load_encoder(c, 0)?.valid();
+    record.memory_seconds = refresh_memory(c, 0, &model, &mut memory)?;
+    record.memory = memory.composition();
+    // The row last: until it exists, step 0 counts as unfinished.
+    write_record(&own.row, &record)
 }
 
 /// Copies the step files of `from` into `to`.
@@ -525,9 +593,12 @@ fn copy_cell(from: &Path, to: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The files of a cell's step `k`: checkpoint, projection head, prompt, memory bank, recall row.
+/// The files of a cell's step `k`: checkpoint and its sidecar, projection head, prompt, memory
+/// bank, recall row.
 struct StepFiles {
     checkpoint: PathBuf,
+    /// The checkpoint's sidecar.
+    meta: PathBuf,
     head: PathBuf,
     prompt: PathBuf,
     memory: PathBuf,
@@ -538,6 +609,7 @@ fn step_files(dir: &Path, k: usize) -> StepFiles {
     let checkpoint = dir.join(format!("step{k}.bpk"));
     StepFiles {
         prompt: checkpoint::prompt_path(&checkpoint),
+        meta: checkpoint::meta_path(&checkpoint),
         checkpoint,
         head: dir.join(format!("step{k}.head.bpk")),
         memory: dir.join(format!("step{k}.memory.json")),
@@ -548,6 +620,48 @@ fn step_files(dir: &Path, k: usize) -> StepFiles {
 fn read_record(path: &Path) -> Result<StepRecord> {
     let text = std::fs::read_to_string(path).at(path)?;
     serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))
+}
+
+fn write_record(path: &Path, record: &StepRecord) -> Result<()> {
+    write_atomic(
+        path,
+        serde_json::to_string_pretty(record).unwrap().as_bytes(),
+    )
+}
+
+/// Refreshes `memory` with environment `k` by the cell's policy (nothing without a memory)
+/// and saves it with step `k`'s files; the seconds it took. `memory` is then what a resumed
+/// run reads back, to the last bit of the greedy scores.
+fn refresh_memory(
+    c: &CellContext,
+    k: usize,
+    model: &Encoder,
+    memory: &mut MemoryBank,
+) -> Result<f64> {
+    if c.variant.strategy().memory == Memory::None {
+        return Ok(0.0);
+    }
+    let start = Instant::now();
+    let mut embedder = ModelEmbedder {
+        model,
+        envs: c.envs,
+        points: backbone(c.backbone)?.points,
+        batch: c.exp.eval_batch,
+        device: c.device,
+        rng: stream(c.seed, &[k as u64, 6]),
+    };
+    memory.refresh(
+        k,
+        &c.tuples[k],
+        &c.training.memory,
+        &mut embedder,
+        &mut stream(c.seed, &[k as u64, 5]),
+    );
+    let seconds = start.elapsed().as_secs_f64();
+    let path = step_files(&c.dir, k).memory;
+    memory.save(&path)?;
+    *memory = MemoryBank::load(&path)?;
+    Ok(seconds)
 }
 
 /// The encoder as saved after step `k` (backbone, and head and prompt when it has them).
@@ -620,22 +734,31 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         Ok(_) => {}
         Err(_) => write_atomic(&fingerprint_path, c.fingerprint.as_bytes())?,
     }
+    if let Some(first_step) = &c.first_step {
+        write_atomic(&c.dir.join(FIRST_STEP), first_step.as_bytes())?;
+    }
     let steps = cell_steps(c);
+    let label = format!("{} / {} / seed {}", c.variant.name, c.backbone, c.seed);
     if let Some(from) = reusable_cell(c, steps.len()) {
         c.log.line(&format!(
-            "{} / {} / seed {}: same settings as {}; copying its finished steps",
-            c.variant.name,
-            c.backbone,
-            c.seed,
+            "{label}: same settings as {}; copying its finished steps",
             from.display()
         ));
         copy_cell(&from, &c.dir)?;
+    } else if finished_steps(&c.dir, steps.len()) == 0 {
+        if let Some(from) = first_step_source(c) {
+            c.log.line(&format!(
+                "{label}: step 1 ({}) has the settings of {}'s first step; copying its checkpoint and recall row",
+                steps[0],
+                from.display()
+            ));
+            share_first_step(c, &from)?;
+        }
     }
     let mut records = finished_records(&c.dir, steps.len())?;
     if records.len() == steps.len() {
         return Ok(cell_result(c, steps, &records));
     }
-    let label = format!("{} / {} / seed {}", c.variant.name, c.backbone, c.seed);
     let (student, mut memory) = match records.len() {
         0 => {
             let backbone = init_backbone(entry, c.train_device, c.seed);
@@ -686,29 +809,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
         // Continue from the saved checkpoint, so an interrupted and resumed run is identical.
         learner.student = load_encoder(c, k)?;
         let model = learner.student.valid();
-        let mut memory_seconds = 0.0;
-        if strategy.memory != Memory::None {
-            let start = Instant::now();
-            let mut embedder = ModelEmbedder {
-                model: &model,
-                envs: c.envs,
-                points: entry.points,
-                batch: c.exp.eval_batch,
-                device: c.device,
-                rng: stream(c.seed, &[k as u64, 6]),
-            };
-            memory.refresh(
-                k,
-                &c.tuples[k],
-                &c.training.memory,
-                &mut embedder,
-                &mut stream(c.seed, &[k as u64, 5]),
-            );
-            memory_seconds = start.elapsed().as_secs_f64();
-            memory.save(&files.memory)?;
-            // Go on with what a resumed run reads back (the greedy scores, to the last bit).
-            memory = MemoryBank::load(&files.memory)?;
-        }
+        let memory_seconds = refresh_memory(c, k, &model, &mut memory)?;
         let recalls = evaluate_held_out(
             &model,
             entry.points,
@@ -729,10 +830,7 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             memory: memory.composition(),
             memory_seconds,
         };
-        write_atomic(
-            &files.row,
-            serde_json::to_string_pretty(&record).unwrap().as_bytes(),
-        )?;
+        write_record(&files.row, &record)?;
         // What a resumed run will read back, to the last bit.
         let record = read_record(&files.row)?;
         let trained = if train_log.losses.is_empty() {

@@ -1,6 +1,7 @@
 //! Training settings, read from the `[training]` table of an experiment file.
 
 use super::adam::FusedAdam;
+use super::strategy::Objective;
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{AdamWConfig, ModuleOptimizer, SgdConfig};
@@ -318,6 +319,29 @@ impl DistillationConfig {
 }
 
 impl TrainingConfig {
+    /// The settings a first step with `objective` reads, every other key at its default: no
+    /// continual epochs, rate or negatives, no memory, distillation or prompt (see
+    /// [`super::strategy::Strategy::first_step`]), and only the objective's own loss settings.
+    pub fn first_step(&self, objective: Objective) -> TrainingConfig {
+        let mut t = TrainingConfig {
+            continual_epochs: None,
+            memory: MemoryConfig::default(),
+            distillation: DistillationConfig::default(),
+            prompt: PromptConfig::default(),
+            ..self.clone()
+        };
+        t.optimizer.continual_learning_rate = None;
+        t.contrastive.continual_negatives = default_continual_negatives();
+        match objective {
+            Objective::Triplet => t.contrastive = ContrastiveConfig::default(),
+            Objective::Contrastive => {
+                t.margin = default_margin();
+                t.swap = false;
+            }
+        }
+        t
+    }
+
     pub fn epochs(&self, step: usize) -> usize {
         if step == 0 {
             self.epochs

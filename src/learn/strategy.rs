@@ -63,6 +63,18 @@ pub struct Strategy {
 }
 
 impl Strategy {
+    /// The parts that act in a first step. Memory, distillation and prompt start at the second:
+    /// there is nothing to remember yet, no teacher, and the prompt is added then. Strategies
+    /// equal here train the same first step, to the last bit.
+    pub fn first_step(self) -> Strategy {
+        Strategy {
+            memory: Memory::None,
+            distillation: Distillation::None,
+            prompt: Prompting::None,
+            ..self
+        }
+    }
+
     /// Refuses contradictory settings, naming the key.
     pub fn validate(&self) -> Result<(), String> {
         if self.distillation == Distillation::Distribution && self.memory == Memory::None {

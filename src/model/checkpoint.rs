@@ -18,7 +18,8 @@ pub struct CheckpointMeta {
     pub parameters: usize,
 }
 
-fn meta_path(path: &Path) -> PathBuf {
+/// The sidecar of the checkpoint at `path`.
+pub fn meta_path(path: &Path) -> PathBuf {
     path.with_extension("json")
 }
 
