@@ -7,9 +7,11 @@
 //! memory (a sixth of pointnetvlad-small's inference); folded it costs a few hundred
 //! multiply-adds per layer. Evaluation, the momentum encoder and the frozen teacher all run
 //! this way. Training keeps the two operations apart: batch statistics do not fold, and the
-//! backward needs both. Off flex (and with `ccl bench --unfused`) inference takes the two
+//! backward needs both; only a T-Net's last layer, which is max-pooled, trains as one
+//! operation ([`super::conv_norm_max`]). Off flex (and with `ccl bench --unfused`) inference takes the two
 //! operations as well; the results agree within rounding (tests below).
 
+use super::conv_norm_max;
 use super::flex_op;
 use super::norm::batch_norm;
 use super::point_max::max_over_points;
@@ -46,14 +48,18 @@ pub fn pointwise_norm(
 }
 
 /// Each channel's maximum over the points of `relu(bn(weight · x + bias))`, [B, C_out] (a
-/// T-Net's last layer and its max-pool). In inference the [B, C_out, N] activations are
-/// never written to memory: each cloud's are reduced while they are in cache.
+/// T-Net's last layer and its max-pool). On flex the [B, C_out, N] activations are never
+/// written to memory: each cloud's are reduced while they are in cache, in inference here
+/// and in training by [`super::conv_norm_max`].
 pub fn pointwise_norm_max(
     x: Tensor<3>,
     (weight, bias): (Tensor<2>, Tensor<1>),
     bn: &BatchNorm,
 ) -> Tensor<2> {
     if !foldable(&x) {
+        if conv_norm_max::trains(&x, bn) {
+            return conv_norm_max::conv_norm_max(x, (weight, bias), bn);
+        }
         return max_over_points(batch_norm(bn, pointwise(x, weight, bias), true));
     }
     profile::operation(NAME, || {

@@ -8,6 +8,7 @@
 pub mod channel_softmax;
 pub mod checkpoint;
 pub mod conv_norm;
+pub mod conv_norm_max;
 pub mod encoder;
 pub mod flex_op;
 pub mod head;

@@ -72,16 +72,11 @@ fn fused_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> T
             bn.epsilon,
             activate,
         );
-        let device = bn.gamma.device();
-        let mean = Tensor::<1>::from_dispatch(mean).detach();
-        let variance = Tensor::<1>::from_dispatch(variance).detach();
-        let m = bn.momentum;
-        let running_mean = bn.running_mean.value_sync().to_device(&device);
-        let running_var = bn.running_var.value_sync().to_device(&device);
-        bn.running_mean
-            .update((running_mean.mul_scalar(1.0 - m) + mean.mul_scalar(m)).detach());
-        bn.running_var
-            .update((running_var.mul_scalar(1.0 - m) + variance.mul_scalar(m)).detach());
+        update_running(
+            bn,
+            Tensor::from_dispatch(mean),
+            Tensor::from_dispatch(variance),
+        );
         Tensor::from_dispatch(out)
     } else {
         let device = x.device();
@@ -96,6 +91,19 @@ fn fused_norm<const D: usize>(bn: &BatchNorm, x: Tensor<D>, activate: bool) -> T
         );
         Tensor::from_dispatch(out)
     }
+}
+
+/// Moves `bn`'s running statistics toward a batch's `mean` and biased `variance`, as
+/// `BatchNorm::forward` does.
+pub(super) fn update_running(bn: &BatchNorm, mean: Tensor<1>, variance: Tensor<1>) {
+    let device = bn.gamma.device();
+    let m = bn.momentum;
+    let running_mean = bn.running_mean.value_sync().to_device(&device);
+    let running_var = bn.running_var.value_sync().to_device(&device);
+    bn.running_mean
+        .update((running_mean.mul_scalar(1.0 - m) + mean.detach().mul_scalar(m)).detach());
+    bn.running_var
+        .update((running_var.mul_scalar(1.0 - m) + variance.detach().mul_scalar(m)).detach());
 }
 
 /// Whether the fused operation serves `x`: a non-empty f32 tensor on the flex backend.
@@ -172,28 +180,35 @@ impl Planes {
         (self.outer * self.inner) as f64
     }
 
-    /// Ranges of outer indices, a few per thread.
     fn parts(&self) -> Vec<std::ops::Range<usize>> {
-        let chunk = self.outer.div_ceil(rayon::current_num_threads() * 4).max(1);
-        (0..self.outer)
-            .step_by(chunk)
-            .map(|o| o..(o + chunk).min(self.outer))
-            .collect()
+        outer_parts(self.outer)
     }
 }
 
-fn vector(t: &FlexTensor) -> Vec<f32> {
+/// Ranges of `outer` indices, a few per thread: the parts whose sums [`channel_sums`] adds
+/// up in order.
+pub(super) fn outer_parts(outer: usize) -> Vec<std::ops::Range<usize>> {
+    let chunk = outer.div_ceil(rayon::current_num_threads() * 4).max(1);
+    (0..outer)
+        .step_by(chunk)
+        .map(|o| o..(o + chunk).min(outer))
+        .collect()
+}
+
+pub(super) fn vector(t: &FlexTensor) -> Vec<f32> {
     t.to_contiguous().storage::<f32>().to_vec()
 }
 
-fn flex_vector(values: Vec<f32>) -> FlexTensor {
+pub(super) fn flex_vector(values: Vec<f32>) -> FlexTensor {
     let n = values.len();
     owned(values, Shape::new([n]))
 }
 
 /// A number, or a vector of [`VECTOR`] numbers: the arithmetic of the terms that
 /// [`channel_sums`] adds up, written once for both.
-trait Lanes: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> {
+pub(super) trait Lanes:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self>
+{
     fn splat(v: f32) -> Self;
     /// `g` where `y > 0`, else 0 (also where `y` is NaN).
     fn where_positive(y: Self, g: Self) -> Self;
@@ -228,7 +243,7 @@ impl Lanes for f32x8 {
 }
 
 /// The two terms of every sample that a [`channel_sums`] pass adds up, per channel.
-trait Terms: Sync {
+pub(super) trait Terms: Sync {
     fn of<L: Lanes>(&self, x: L, g: L, channel: &Channel) -> (L, L);
 }
 
@@ -243,7 +258,12 @@ const LANES: usize = 2 * VECTOR;
 /// paired each lane's two terms in one vector and went through the lanes one by one, about
 /// 40 ms of a pointnetvlad-small training step (`ccl bench --profile`).
 #[inline(always)]
-fn row_sums(xs: &[f32], gs: &[f32], terms: &impl Terms, channel: &Channel) -> (f64, f64) {
+pub(super) fn row_sums(
+    xs: &[f32],
+    gs: &[f32],
+    terms: &impl Terms,
+    channel: &Channel,
+) -> (f64, f64) {
     let (mut a, mut b) = ([f32x8::ZERO; 2], [f32x8::ZERO; 2]);
     let (xc, gc) = (xs.chunks_exact(LANES), gs.chunks_exact(LANES));
     let (xr, gr) = (xc.remainder(), gc.remainder());
@@ -267,7 +287,7 @@ fn row_sums(xs: &[f32], gs: &[f32], terms: &impl Terms, channel: &Channel) -> (f
 }
 
 /// The batch's moments about each channel's shift (its `mean` field): (x − shift, its square).
-struct Moments;
+pub(super) struct Moments;
 
 impl Terms for Moments {
     #[inline(always)]
@@ -292,19 +312,19 @@ impl<const ACTIVATE: bool> Terms for GradientSums<ACTIVATE> {
 /// y = x̂·gamma + beta = x·scale + offset (then ReLU when `activate`), and in the backward
 /// pass the channel's mean gradient and mean gradient·x̂.
 #[derive(Clone, Copy, Default)]
-struct Channel {
-    mean: f32,
-    inv_std: f32,
-    gamma: f32,
-    scale: f32,
-    offset: f32,
-    mean_grad: f32,
-    mean_grad_hat: f32,
+pub(super) struct Channel {
+    pub(super) mean: f32,
+    pub(super) inv_std: f32,
+    pub(super) gamma: f32,
+    pub(super) scale: f32,
+    pub(super) offset: f32,
+    pub(super) mean_grad: f32,
+    pub(super) mean_grad_hat: f32,
 }
 
 impl Channel {
     /// Every channel's constants; `inv_std` as Burn's BatchNorm computes it (f32).
-    fn all(
+    pub(super) fn all(
         mean: &[f32],
         variance: &[f32],
         gamma: &FlexTensor,
@@ -329,7 +349,7 @@ impl Channel {
     }
 
     #[inline(always)]
-    fn output(&self, x: f32, activate: bool) -> f32 {
+    pub(super) fn output(&self, x: f32, activate: bool) -> f32 {
         let y = x * self.scale + self.offset;
         if activate {
             y.max(0.0)
@@ -339,13 +359,13 @@ impl Channel {
     }
 
     #[inline(always)]
-    fn hat<L: Lanes>(&self, x: L) -> L {
+    pub(super) fn hat<L: Lanes>(&self, x: L) -> L {
         (x - L::splat(self.mean)) * L::splat(self.inv_std)
     }
 
     /// The upstream gradient `g` where the output was not cut by ReLU, else 0.
     #[inline(always)]
-    fn passed<L: Lanes>(&self, x: L, g: L, activate: bool) -> L {
+    pub(super) fn passed<L: Lanes>(&self, x: L, g: L, activate: bool) -> L {
         if activate {
             L::where_positive(x * L::splat(self.scale) + L::splat(self.offset), g)
         } else {
@@ -606,16 +626,7 @@ impl NormOps for Flex {
             })
             .collect();
         let (shifted, squares) = channel_sums(&planes, &planes, &shifts, Moments);
-        let m = planes.count();
-        let mean: Vec<f32> = (0..c)
-            .map(|ch| (shifts[ch].mean as f64 + shifted[ch] / m) as f32)
-            .collect();
-        let variance: Vec<f32> = (0..c)
-            .map(|ch| {
-                let d = shifted[ch] / m;
-                (squares[ch] / m - d * d).max(0.0) as f32
-            })
-            .collect();
+        let (mean, variance) = mean_and_variance(&shifts, (&shifted, &squares), planes.count());
         let channels = Channel::all(&mean, &variance, &gamma, &beta, epsilon);
         let out = if activate {
             fresh_samples(&planes, &channels, |x, k| k.output(x, true))
@@ -667,6 +678,25 @@ impl NormOps for Flex {
         }
         out
     }
+}
+
+/// The batch's per-channel mean and biased variance, from the sums of (x − shift) and its
+/// square over `m` samples about each channel's shift (its `mean` field).
+pub(super) fn mean_and_variance(
+    shifts: &[Channel],
+    (shifted, squares): (&[f64], &[f64]),
+    m: f64,
+) -> (Vec<f32>, Vec<f32>) {
+    let mean = (0..shifts.len())
+        .map(|ch| (shifts[ch].mean as f64 + shifted[ch] / m) as f32)
+        .collect();
+    let variance = (0..shifts.len())
+        .map(|ch| {
+            let d = shifted[ch] / m;
+            (squares[ch] / m - d * d).max(0.0) as f32
+        })
+        .collect();
+    (mean, variance)
 }
 
 /// [`NormOps::norm_train_backward`], with ReLU known at compile time so that its passes hold

@@ -177,7 +177,7 @@ impl PointwiseOps for Flex {
 /// Cloud `c`'s weight · x + bias, [C_out, N], into `y`, which need not be initialised: its
 /// rows start as their channel's bias (one pass, not a zeroing pass and a fill) and take the
 /// product in place.
-fn cloud_affine<'y>(
+pub(super) fn cloud_affine<'y>(
     (xs, w, bias): (&[f32], &[f32], &[f32]),
     (c, o, i, n): (usize, usize, usize, usize),
     y: &'y mut [MaybeUninit<f32>],
