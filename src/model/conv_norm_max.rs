@@ -338,14 +338,15 @@ impl ConvNormMaxOps for Flex {
         }
         x_mean.iter_mut().for_each(|v| *v /= m);
         let x_mean: Vec<f32> = x_mean.into_iter().map(|v| v as f32).collect();
-        let centred: Vec<f32> = xs
-            .par_chunks(n)
+        let mut centred = vec![0.0f32; xs.len()];
+        centred
+            .par_chunks_mut(n)
+            .zip(xs.par_chunks(n))
             .enumerate()
-            .flat_map_iter(|(k, row)| {
+            .for_each(|(k, (c, x))| {
                 let shift = x_mean[k % i];
-                row.iter().map(move |&v| v - shift)
-            })
-            .collect();
+                c.iter_mut().zip(x).for_each(|(c, &v)| *c = v - shift);
+            });
         let grams: Vec<Vec<f32>> = centred
             .par_chunks(i * n)
             .map(|xc| {
