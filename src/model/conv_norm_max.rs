@@ -47,7 +47,7 @@ use std::mem::MaybeUninit;
 use wide::f32x8;
 
 /// The operation's name in `ccl bench --profile`.
-const NAME: &str = "1×1 convolution, batch norm and max-pool, trained";
+const NAME: &str = "1×1 conv, batch norm, max-pool (trained)";
 
 /// Whether `x` and `bn` take the fused training operation: the autodiff device over flex,
 /// and a layer that normalises by the batch's statistics (not a frozen one).
