@@ -82,6 +82,10 @@ pub fn conv_norm_max(
     })
 }
 
+/// Five tensors: the forward's results, or the backward's gradients (the trait spells the
+/// tuple out, as `backend_extension` reads it).
+type Five<T> = (T, T, T, T, T);
+
 /// The fused operation. Only flex implements it (and autodiff over flex).
 #[backend_extension(Flex, Autodiff)]
 pub trait ConvNormMaxOps: Backend {
@@ -187,7 +191,7 @@ impl ConvNormMaxOps for Flex {
         gamma: FlexTensor,
         beta: FlexTensor,
         epsilon: f64,
-    ) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor) {
+    ) -> Five<FlexTensor> {
         let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
         let (xs, w, bs) = (values(&x), values(&weight), values(&bias));
@@ -298,7 +302,7 @@ impl ConvNormMaxOps for Flex {
         winners: FlexTensor,
         extremes: FlexTensor,
         grad: FlexTensor,
-    ) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, FlexTensor) {
+    ) -> Five<FlexTensor> {
         let (x, weight) = (contiguous(x), contiguous(weight));
         let ([b, i, n], o) = (clouds(&x), dims(&weight)[0]);
         let (xs, w) = (values(&x), values(&weight));
@@ -467,13 +471,7 @@ impl<B: ConvNormMaxOps, C: CheckpointStrategy> ConvNormMaxOps for Autodiff<B, C>
         gamma: FloatTensor<Self>,
         beta: FloatTensor<Self>,
         epsilon: f64,
-    ) -> (
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-    ) {
+    ) -> Five<FloatTensor<Self>> {
         let inner = |t: &FloatTensor<Self>| t.primitive().clone();
         let (px, pw, pg, pb) = (inner(&x), inner(&weight), inner(&gamma), inner(&beta));
         let (out, mean, variance, winners, extremes) = B::conv_norm_max_train(
@@ -530,13 +528,7 @@ impl<B: ConvNormMaxOps, C: CheckpointStrategy> ConvNormMaxOps for Autodiff<B, C>
         _winners: FloatTensor<Self>,
         _extremes: FloatTensor<Self>,
         _grad: FloatTensor<Self>,
-    ) -> (
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-        FloatTensor<Self>,
-    ) {
+    ) -> Five<FloatTensor<Self>> {
         unreachable!("the backward of the fused T-Net layer is not differentiated again")
     }
 }
