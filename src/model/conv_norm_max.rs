@@ -251,7 +251,8 @@ impl ConvNormMaxOps for Flex {
             let z = extreme * k.scale + k.offset;
             if k.scale == 0.0 || z.is_nan() || z <= 0.0 {
                 // Every point maps to the same output, or ReLU cuts them all to zero: the
-                // first point wins, and no gradient passes but to γ and β through it.
+                // first point wins. No gradient passes where ReLU cuts; where γ is 0 only
+                // γ's and β's do.
                 extremes[e] = r.first;
             } else if (r.below * sign) * k.scale + k.offset == z {
                 // Another raw value rounds to the same output: the first of them wins.
@@ -372,13 +373,16 @@ impl ConvNormMaxOps for Flex {
         }
         // ∂W = Σ α · passed · (x* − x̄)ᵀ + diag(q) W G.
         let mut weight_grad = vec![0.0f64; o * i];
-        for (ch, dw) in weight_grad.chunks_exact_mut(i).enumerate() {
-            let wr = &w[ch * i..(ch + 1) * i];
-            for (j, d) in dw.iter_mut().enumerate() {
-                let wg: f64 = (0..i).map(|k| wr[k] as f64 * gram[k * i + j]).sum();
-                *d = q[ch] * wg;
-            }
-        }
+        weight_grad
+            .par_chunks_mut(i)
+            .enumerate()
+            .for_each(|(ch, dw)| {
+                let wr = &w[ch * i..(ch + 1) * i];
+                for (j, d) in dw.iter_mut().enumerate() {
+                    let wg: f64 = (0..i).map(|k| wr[k] as f64 * gram[k * i + j]).sum();
+                    *d = q[ch] * wg;
+                }
+            });
         for e in (0..b * o).filter(|&e| passed[e] != 0.0) {
             let (c, ch) = (e / o, e % o);
             let s = alpha[ch] * passed[e] as f64;
@@ -389,15 +393,16 @@ impl ConvNormMaxOps for Flex {
         }
         // ∂x = Q (x − x̄) + Wᵀ p + Wᵀ (α · passed at the winners), Q = Wᵀ diag(q) W.
         let mut qm = vec![0.0f32; i * i];
-        let mut wp = vec![0.0f32; i];
-        for j in 0..i {
-            for k in 0..i {
-                qm[j * i + k] = (0..o)
+        qm.par_chunks_mut(i).enumerate().for_each(|(j, row)| {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = (0..o)
                     .map(|ch| w[ch * i + j] as f64 * q[ch] * w[ch * i + k] as f64)
                     .sum::<f64>() as f32;
             }
-            wp[j] = (0..o).map(|ch| w[ch * i + j] as f64 * p[ch]).sum::<f64>() as f32;
-        }
+        });
+        let wp: Vec<f32> = (0..i)
+            .map(|j| (0..o).map(|ch| w[ch * i + j] as f64 * p[ch]).sum::<f64>() as f32)
+            .collect();
         let fill = |c: usize, dx: &mut [MaybeUninit<f32>]| {
             let dx = constant_rows(dx, &wp);
             let xc = Matrix::row_major(&centred[c * i * n..(c + 1) * i * n], n);
