@@ -8,8 +8,8 @@
 //! multiply-adds per layer. Evaluation, the momentum encoder and the frozen teacher all run
 //! this way. Training keeps the two operations apart: batch statistics do not fold, and the
 //! backward needs both; only a T-Net's last layer, which is max-pooled, trains as one
-//! operation ([`super::conv_norm_max`]). Off flex (and with `ccl bench --unfused`) inference takes the two
-//! operations as well; the results agree within rounding (tests below).
+//! operation ([`super::conv_norm_max`]). Off flex (and with `ccl bench --unfused`) inference
+//! takes the two operations as well; the results agree within rounding (tests below).
 
 use super::conv_norm_max;
 use super::flex_op;

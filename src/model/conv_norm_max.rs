@@ -31,7 +31,7 @@ use super::flex_op::{values, Matrix};
 use super::norm::{
     flex_vector, mean_and_variance, outer_parts, row_sums, update_running, vector, Channel, Moments,
 };
-use super::pointwise::cloud_affine;
+use super::pointwise::cloud_output;
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -199,17 +199,7 @@ impl ConvNormMaxOps for Flex {
             .iter()
             .map(|&g| if g < 0.0 { -1.0 } else { 1.0 })
             .collect();
-        let output = |c: usize| {
-            let mut y = Vec::with_capacity(o * n);
-            cloud_affine(
-                (xs, w, bs),
-                (c, o, i, n),
-                &mut y.spare_capacity_mut()[..o * n],
-            );
-            // SAFETY: `cloud_affine` wrote all o · n values.
-            unsafe { y.set_len(o * n) };
-            y
-        };
+        let output = |c: usize| cloud_output((xs, w, bs), (c, o, i, n));
         // BatchNorm shifts each channel's sums by its first value.
         let first = output(0);
         let shifts: Vec<Channel> = (0..o)
@@ -221,10 +211,17 @@ impl ConvNormMaxOps for Flex {
         let rows: Vec<RowSummary> = (0..b)
             .into_par_iter()
             .flat_map_iter(|c| {
-                let y = if c == 0 { first.clone() } else { output(c) };
-                (0..o)
-                    .map(|ch| RowSummary::of(&y[ch * n..(ch + 1) * n], &shifts[ch], signs[ch]))
-                    .collect::<Vec<_>>()
+                let summaries = |y: &[f32]| {
+                    (0..o)
+                        .map(|ch| RowSummary::of(&y[ch * n..(ch + 1) * n], &shifts[ch], signs[ch]))
+                        .collect::<Vec<_>>()
+                };
+                // The first cloud's output is at hand already.
+                if c == 0 {
+                    summaries(&first)
+                } else {
+                    summaries(&output(c))
+                }
             })
             .collect();
         // The sums in BatchNorm's order: clouds in order within each part, then the parts.

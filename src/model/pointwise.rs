@@ -120,12 +120,7 @@ impl PointwiseOps for Flex {
             .enumerate()
             .for_each(|(c, maxima)| {
                 // One cloud's output at a time, read back while it is in cache.
-                let mut y = Vec::with_capacity(o * n);
-                let y = cloud_affine(
-                    (xs, w, bias),
-                    (c, o, i, n),
-                    &mut y.spare_capacity_mut()[..o * n],
-                );
+                let y = cloud_output((xs, w, bias), (c, o, i, n));
                 for (m, row) in maxima.iter_mut().zip(y.chunks_exact(n)) {
                     // The maximum of the rectified row: ReLU keeps the order of its values.
                     *m = row_max(row).max(0.0);
@@ -177,7 +172,7 @@ impl PointwiseOps for Flex {
 /// Cloud `c`'s weight · x + bias, [C_out, N], into `y`, which need not be initialised: its
 /// rows start as their channel's bias (one pass, not a zeroing pass and a fill) and take the
 /// product in place.
-pub(super) fn cloud_affine<'y>(
+fn cloud_affine<'y>(
     (xs, w, bias): (&[f32], &[f32], &[f32]),
     (c, o, i, n): (usize, usize, usize, usize),
     y: &'y mut [MaybeUninit<f32>],
@@ -185,6 +180,23 @@ pub(super) fn cloud_affine<'y>(
     let y = constant_rows(y, bias);
     let x = Matrix::row_major(&xs[c * i * n..(c + 1) * i * n], n);
     gemm(Matrix::row_major(w, i), x, y, (o, i, n), true);
+    y
+}
+
+/// Cloud `c`'s weight · x + bias, [C_out, N], in a buffer of its own (for operations that
+/// reduce it while it is in cache and never write it out).
+pub(super) fn cloud_output(
+    xs_w_bias: (&[f32], &[f32], &[f32]),
+    (c, o, i, n): (usize, usize, usize, usize),
+) -> Vec<f32> {
+    let mut y = Vec::with_capacity(o * n);
+    cloud_affine(
+        xs_w_bias,
+        (c, o, i, n),
+        &mut y.spare_capacity_mut()[..o * n],
+    );
+    // SAFETY: `cloud_affine` wrote all o · n values.
+    unsafe { y.set_len(o * n) };
     y
 }
 
