@@ -1,5 +1,11 @@
 //! `ccl bench`: inference and training throughput of a backbone on a backend, and the process's
 //! peak memory. Speed is measured here, never asserted in tests.
+//!
+//! Every timed batch is timed on its own too, and the median batch's rate is reported beside
+//! the mean. On a virtual machine a batch that first touches fresh memory can stall while the
+//! kernel zeroes pages for it: on the 2-core machine, runs whose system time was 0.7–1.8 s
+//! (0.15 s in quiet ones) had pointnetvlad-small training batches of 327–510 ms among ones of
+//! 122–142 ms, so a mean over a few batches says more about the host than about the code.
 
 use crate::backend::BackendKind;
 use crate::data::tuples::Tuples;
@@ -29,6 +35,8 @@ pub struct BenchReport {
     pub batch: usize,
     pub points: usize,
     pub infer_clouds_per_s: f64,
+    /// Clouds per second of the median inference pass.
+    pub infer_median_clouds_per_s: f64,
     /// Occupied voxels per cloud, for sparse-convolution backbones (voxels/s = this × clouds/s).
     pub voxels_per_cloud: Option<f64>,
     /// The method the training step ran (`fine-tuning`, `incloud`, `ccl`).
@@ -36,6 +44,10 @@ pub struct BenchReport {
     /// Clouds per second through the trained encoder in a training step (memory clouds
     /// included; key and teacher passes are part of the cost).
     pub train_clouds_per_s: f64,
+    /// The same, of the median training batch.
+    pub train_median_clouds_per_s: f64,
+    /// The slowest training batch's time over the median one's: how much the mean is stalls.
+    pub train_slowest_over_median: f64,
     /// Clouds of the new environment per second: the rate at which a step gets through its data.
     pub new_clouds_per_s: f64,
     pub peak_rss_mb: f64,
@@ -96,6 +108,11 @@ pub fn bench(
     variant: &str,
     profiled: bool,
 ) -> Result<BenchReport> {
+    if iterations == 0 {
+        return Err(Error::Invalid(
+            "--iterations must be at least 1: nothing would be timed".into(),
+        ));
+    }
     let entry = backbone(name)?;
     let device = backend.device()?;
     let train_device = device.clone().autodiff();
@@ -115,15 +132,18 @@ pub fn bench(
         None => None,
     };
     let eval_model = model.valid();
-    let infer = |n: usize| {
-        let start = Instant::now();
-        for _ in 0..n {
-            profile::phase(profile::INFERENCE, || {
-                let out = eval_model.forward(clouds(&device));
-                let _ = out.into_data();
-            });
-        }
-        start.elapsed().as_secs_f64()
+    // The time of each of `n` inference passes.
+    let infer = |n: usize| -> Vec<f64> {
+        (0..n)
+            .map(|_| {
+                let start = Instant::now();
+                profile::phase(profile::INFERENCE, || {
+                    let out = eval_model.forward(clouds(&device));
+                    let _ = out.into_data();
+                });
+                start.elapsed().as_secs_f64()
+            })
+            .collect()
     };
     infer(1);
     profile::enable(profiled);
@@ -161,21 +181,38 @@ pub fn bench(
     );
     profile::enable(false);
     let (log, measured) = (log?, profile::take());
+    let clouds_per_batch = log.clouds as f64 / log.batch_seconds.len().max(1) as f64;
+    let median_batch = median(&log.batch_seconds);
     Ok(BenchReport {
         machine: machine(),
         backbone: name.to_string(),
         backend: backend.name().to_string(),
         batch,
         points,
-        infer_clouds_per_s: (batch * iterations) as f64 / infer_s,
+        infer_clouds_per_s: (batch * iterations) as f64 / infer_s.iter().sum::<f64>(),
+        infer_median_clouds_per_s: batch as f64 / median(&infer_s),
         voxels_per_cloud,
         variant: variant.to_string(),
         train_clouds_per_s: log.clouds_per_second(),
+        train_median_clouds_per_s: clouds_per_batch / median_batch,
+        train_slowest_over_median: log.batch_seconds.iter().copied().fold(0.0, f64::max)
+            / median_batch,
         new_clouds_per_s: log.current_clouds as f64 / log.seconds,
         peak_rss_mb: peak_rss_mb(),
         fused: crate::model::flex_op::fused(),
         profile: profiled.then_some(measured),
     })
+}
+
+/// The median of `values` (the mean of the middle two for an even count; NaN for none).
+fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    match sorted.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => sorted[n / 2],
+        n => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
+    }
 }
 
 /// `pairs` current pairs and a full memory, as one training set of random clouds.
@@ -237,4 +274,17 @@ pub fn scene(points: usize, rng: &mut impl Rng) -> Vec<[f32; 3]> {
             [o * nx - t * ny, o * ny + t * nx, -0.3 + 0.4 * (v + 1.0)]
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median;
+
+    #[test]
+    fn the_median_is_the_middle_value_or_the_mean_of_the_middle_two() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 30.0, 2.0]), 3.0);
+        assert_eq!(median(&[0.5]), 0.5);
+        assert!(median(&[]).is_nan());
+    }
 }

@@ -672,6 +672,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 "{} on {}: batch {} × {} points: inference {:.1} clouds/s; {} training {:.1} clouds/s ({:.1} of the new environment); peak RSS {:.0} MB",
                 r.backbone, r.backend, r.batch, r.points, r.infer_clouds_per_s, r.variant, r.train_clouds_per_s, r.new_clouds_per_s, r.peak_rss_mb
             );
+            println!(
+                "median batch: inference {:.1} clouds/s, training {:.1} clouds/s (the slowest training batch took {:.2}× the median)",
+                r.infer_median_clouds_per_s, r.train_median_clouds_per_s, r.train_slowest_over_median
+            );
             if let Some(v) = r.voxels_per_cloud {
                 println!(
                     "{v:.0} voxels per cloud: inference {:.0} voxels/s, training {:.0} voxels/s",

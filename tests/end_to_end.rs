@@ -343,6 +343,11 @@ fn cli_errors_are_one_line_with_the_file() {
         stderr.contains(file.file_name().unwrap().to_str().unwrap()) && stderr.contains("10 bytes"),
         "{stderr}"
     );
+    // A bench that would time nothing.
+    let (code, _, stderr) = ccl(&["bench", "--iterations", "0"]);
+    assert_eq!(code, 1);
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("--iterations"), "{stderr}");
 }
 
 fn copy_tree(from: &Path, to: &Path) {

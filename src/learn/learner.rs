@@ -50,6 +50,8 @@ pub struct TrainLog {
     /// Of those, clouds of the step's own environment.
     pub current_clouds: usize,
     pub seconds: f64,
+    /// Wall time of every batch (forward, backward, optimiser step), in order.
+    pub batch_seconds: Vec<f64>,
 }
 
 impl TrainLog {
@@ -327,6 +329,7 @@ impl ContinualLearner {
                 stream(seed, &stage.path(step, epoch, 2)).next_u64(),
             );
             for (b, batch) in rx.into_iter().enumerate() {
+                let batch_start = Instant::now();
                 let loss = profile::phase("forward + loss", || {
                     self.batch_loss(&student, state, set, step, &batch, kd_weight)
                 });
@@ -345,6 +348,7 @@ impl ContinualLearner {
                     GradientsParams::from_grads(loss.total.backward(), &student)
                 });
                 student = profile::phase("optimiser step", || optim.step(lr, student, grads));
+                log.batch_seconds.push(batch_start.elapsed().as_secs_f64());
                 log.losses.push(value);
                 log.distillation.extend(loss.distillation);
                 log.clouds += batch.clouds.len();
