@@ -5,6 +5,7 @@
 //! `forward(&self, clouds: Tensor<3>) -> Tensor<2>`, one variant in [`backbones!`] and one row
 //! in [`REGISTRY`]. Everything else (training, experiments, bench, summary) finds it by name.
 
+pub mod attention;
 pub mod channel_softmax;
 pub mod checkpoint;
 pub mod conv_norm;

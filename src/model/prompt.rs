@@ -9,8 +9,9 @@
 //! [x ‖ message] added residually; a shared per-point FFN 8→64→8 (ReLU, dropout 0.5) with a
 //! residual; per point Linear 8→64 → ReLU → Linear 64→width. About 6.6 k parameters.
 
+use super::attention::attention;
 use burn::module::{Module, Param};
-use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
+use burn::nn::attention::{MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{
     Dropout, DropoutConfig, Initializer, InstanceNorm, InstanceNormConfig, Linear, LinearConfig,
 };
@@ -51,10 +52,7 @@ impl Propagation {
 
     /// x [B, L, 8], source [B, S, 8] → [B, L, 8].
     fn forward(&self, x: Tensor<3>, source: Tensor<3>) -> Tensor<3> {
-        let message = self
-            .attention
-            .forward(MhaInput::new(x.clone(), source.clone(), source))
-            .context;
+        let message = attend(&self.attention, x.clone(), source);
         let h = self
             .mlp_in
             .forward(Tensor::cat(vec![x.clone(), message], 2));
@@ -62,6 +60,25 @@ impl Propagation {
         let h = relu(self.norm.forward(h.swap_dims(1, 2)).swap_dims(1, 2));
         x + self.mlp_out.forward(h)
     }
+}
+
+/// The context of `mha` with queries from `x` [B, L, 8] and keys and values from `source`
+/// [B, S, 8]: what `MultiHeadAttention::forward` computes without masks (the prompt's
+/// attention has no dropout), its core as one fused operation ([`attention`]).
+fn attend(mha: &MultiHeadAttention, x: Tensor<3>, source: Tensor<3>) -> Tensor<3> {
+    let [b, l, d_model] = x.dims();
+    let heads = |t: Tensor<3>, linear: &Linear| {
+        let [b, n, _] = t.dims();
+        linear
+            .forward(t)
+            .reshape([b, n, mha.n_heads, mha.d_k])
+            .swap_dims(1, 2)
+    };
+    let q = heads(x, &mha.query);
+    let k = heads(source.clone(), &mha.key);
+    let v = heads(source, &mha.value);
+    let context = attention(q, k, v).swap_dims(1, 2).reshape([b, l, d_model]);
+    mha.output.forward(context)
 }
 
 #[derive(Module, Debug)]
@@ -153,6 +170,39 @@ mod tests {
         let clouds = Tensor::<3>::random([2, 50, 3], Distribution::Uniform(-1.0, 1.0), &device);
         assert_eq!(p.valid().forward(clouds).dims(), [2, 50, 3]);
         assert_eq!(p.width(), 3);
+    }
+
+    /// The prompt's attention gives `MultiHeadAttention::forward`'s context and gradients,
+    /// through the fused core on flex.
+    #[test]
+    fn attend_equals_multi_head_attention() {
+        use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, vector};
+        use burn::nn::attention::MhaInput;
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let mha = MultiHeadAttentionConfig::new(WIDTH, HEADS)
+            .with_dropout(0.0)
+            .init(&device);
+        let x = Tensor::<3>::random([3, 40, WIDTH], Distribution::Normal(0.0, 1.0), &device)
+            .require_grad();
+        let source = Tensor::<3>::random([3, 9, WIDTH], Distribution::Normal(0.0, 1.0), &device)
+            .require_grad();
+        let r = Tensor::<3>::random([3, 40, WIDTH], Distribution::Normal(0.0, 1.0), &device);
+        let fused = attend(&mha, x.clone(), source.clone());
+        let plain = mha
+            .forward(MhaInput::new(x.clone(), source.clone(), source.clone()))
+            .context;
+        let grads = [fused.clone(), plain.clone()].map(|t| (t * r.clone()).sum().backward());
+        assert_fused_equals_composed(&vector(fused.inner()), &vector(plain.inner()), "context");
+        for (name, t) in [("x", &x), ("source", &source)] {
+            assert_fused_equals_composed(
+                &vector(t.grad(&grads[0]).unwrap()),
+                &vector(t.grad(&grads[1]).unwrap()),
+                name,
+            );
+        }
+        let weight = |g| vector(mha.query.weight.grad(g).unwrap());
+        assert_fused_equals_composed(&weight(&grads[0]), &weight(&grads[1]), "query weights");
     }
 
     /// Every registered backbone: a zero prompt changes nothing, and a prompt's parameters
