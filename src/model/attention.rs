@@ -75,8 +75,13 @@ pub trait AttentionOps: Backend {
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
-/// [B·H, L, S, d] of a q of [B, H, L, d] and a k of [B, H, S, d].
-fn sizes(q: &FlexTensor, k: &FlexTensor) -> [usize; 4] {
+/// [B·H, L, S, d] of a q of [B, H, L, d] and a k and v of [B, H, S, d].
+fn sizes(q: &FlexTensor, k: &FlexTensor, v: &FlexTensor) -> [usize; 4] {
+    assert_eq!(
+        dims(k),
+        dims(v),
+        "attention's keys and values differ in shape"
+    );
     match (&dims(q)[..], &dims(k)[..]) {
         (&[b, h, l, d], &[_, _, s, _]) => [b * h, l, s, d],
         (q, k) => unreachable!("attention takes [B, H, L, d] tensors, got {q:?} and {k:?}"),
@@ -128,7 +133,7 @@ fn transposed(m: &[f32], n: usize, d: usize) -> Vec<f32> {
 impl AttentionOps for Flex {
     fn scaled_attention(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> (FlexTensor, FlexTensor) {
         let (q, k, v) = (contiguous(q), contiguous(k), contiguous(v));
-        let [bh, l, s, d] = sizes(&q, &k);
+        let [bh, l, s, d] = sizes(&q, &k, &v);
         let shape = dims(&q);
         let scale = 1.0 / (d as f32).sqrt();
         let (qs, ks, vs) = (values(&q), values(&k), values(&v));
@@ -177,7 +182,7 @@ impl AttentionOps for Flex {
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
         let (q, k, v) = (contiguous(q), contiguous(k), contiguous(v));
         let (weights, grad) = (contiguous(weights), contiguous(grad));
-        let [bh, l, s, d] = sizes(&q, &k);
+        let [bh, l, s, d] = sizes(&q, &k, &v);
         let scale = 1.0 / (d as f32).sqrt();
         let (qs, ks, vs, ps, gs) = (
             values(&q),
