@@ -11,6 +11,7 @@ use crate::backend::BackendKind;
 use crate::data::tuples::Tuples;
 use crate::error::Error;
 use crate::error::Result;
+use crate::experiment::report::median;
 use crate::learn::config::TrainingConfig;
 use crate::learn::dataset::TrainingSet;
 use crate::learn::learner::{init_backbone, ContinualLearner};
@@ -182,7 +183,8 @@ pub fn bench(
     profile::enable(false);
     let (log, measured) = (log?, profile::take());
     let clouds_per_batch = log.clouds as f64 / log.batch_seconds.len().max(1) as f64;
-    let median_batch = median(&log.batch_seconds);
+    // Both are timed at least once: `iterations` ≥ 1, and a step without batches is an error.
+    let median_batch = median(&log.batch_seconds).expect("timed training batches");
     Ok(BenchReport {
         machine: machine(),
         backbone: name.to_string(),
@@ -190,7 +192,7 @@ pub fn bench(
         batch,
         points,
         infer_clouds_per_s: (batch * iterations) as f64 / infer_s.iter().sum::<f64>(),
-        infer_median_clouds_per_s: batch as f64 / median(&infer_s),
+        infer_median_clouds_per_s: batch as f64 / median(&infer_s).expect("timed passes"),
         voxels_per_cloud,
         variant: variant.to_string(),
         train_clouds_per_s: log.clouds_per_second(),
@@ -202,17 +204,6 @@ pub fn bench(
         fused: crate::model::flex_op::fused(),
         profile: profiled.then_some(measured),
     })
-}
-
-/// The median of `values` (the mean of the middle two for an even count; NaN for none).
-fn median(values: &[f64]) -> f64 {
-    let mut sorted = values.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    match sorted.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => sorted[n / 2],
-        n => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
-    }
 }
 
 /// `pairs` current pairs and a full memory, as one training set of random clouds.
@@ -274,17 +265,4 @@ pub fn scene(points: usize, rng: &mut impl Rng) -> Vec<[f32; 3]> {
             [o * nx - t * ny, o * ny + t * nx, -0.3 + 0.4 * (v + 1.0)]
         })
         .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::median;
-
-    #[test]
-    fn the_median_is_the_middle_value_or_the_mean_of_the_middle_two() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(&[4.0, 1.0, 30.0, 2.0]), 3.0);
-        assert_eq!(median(&[0.5]), 0.5);
-        assert!(median(&[]).is_nan());
-    }
 }

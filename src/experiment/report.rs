@@ -53,6 +53,19 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// The median: the middle value, or the mean of the middle two for an even count; `None`
+/// for no values.
+pub fn median(values: &[f64]) -> Option<f64> {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(sorted[n / 2]),
+        _ => Some((sorted[n / 2 - 1] + sorted[n / 2]) / 2.0),
+    }
+}
+
 /// "mean ± std" over seeds, or the one value where there is one seed (no spread to show).
 pub fn mean_pm(v: &[f64]) -> String {
     let (m, sd) = mean_std(v);
@@ -292,11 +305,19 @@ pub fn write_reports(
 
 #[cfg(test)]
 mod tests {
-    use super::mean_pm;
+    use super::{mean_pm, median};
 
     #[test]
     fn one_seed_shows_no_spread() {
         assert_eq!(mean_pm(&[50.0]), "50.0");
         assert_eq!(mean_pm(&[1.0, 3.0]), "2.0 ± 1.4");
+    }
+
+    #[test]
+    fn the_median_is_the_middle_value_or_the_mean_of_the_middle_two() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 30.0, 2.0]), Some(3.0));
+        assert_eq!(median(&[0.5]), Some(0.5));
+        assert_eq!(median(&[]), None);
     }
 }

@@ -2,7 +2,7 @@
 //! model trained on one environment alone, for each environment in turn, and of an untrained
 //! model; and the figures that say how large the domain gaps are.
 
-use super::report::{mean_std, CellResult};
+use super::report::{mean_std, median, CellResult};
 use super::runner::UNTRAINED;
 use std::fmt::Write as _;
 
@@ -106,17 +106,8 @@ impl TransferMatrix {
 
     /// The median of [`TransferMatrix::ratios`].
     pub fn median_ratio(&self) -> Option<f64> {
-        let mut r: Vec<f64> = self.ratios().into_iter().map(|r| r.2).collect();
-        if r.is_empty() {
-            return None;
-        }
-        r.sort_by(f64::total_cmp);
-        let n = r.len();
-        Some(if n % 2 == 1 {
-            r[n / 2]
-        } else {
-            (r[n / 2 - 1] + r[n / 2]) / 2.0
-        })
+        let r: Vec<f64> = self.ratios().into_iter().map(|r| r.2).collect();
+        median(&r)
     }
 
     /// The untrained model's R@1 over the in-domain R@1, per environment.
