@@ -182,9 +182,9 @@ pub fn bench(
     );
     profile::enable(false);
     let (log, measured) = (log?, profile::take());
-    let clouds_per_batch = log.clouds as f64 / log.batch_seconds.len().max(1) as f64;
     // Both are timed at least once: `iterations` ≥ 1, and a step without batches is an error.
     let median_batch = median(&log.batch_seconds).expect("timed training batches");
+    let clouds_per_batch = log.clouds as f64 / log.batch_seconds.len() as f64;
     Ok(BenchReport {
         machine: machine(),
         backbone: name.to_string(),

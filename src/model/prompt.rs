@@ -66,6 +66,7 @@ impl Propagation {
 /// [B, S, 8]: what `MultiHeadAttention::forward` computes without masks (the prompt's
 /// attention has no dropout), its core as one fused operation ([`attention`]).
 fn attend(mha: &MultiHeadAttention, x: Tensor<3>, source: Tensor<3>) -> Tensor<3> {
+    debug_assert_eq!(mha.dropout.prob, 0.0, "attend applies no attention dropout");
     let [b, l, d_model] = x.dims();
     let heads = |t: Tensor<3>, linear: &Linear| {
         let [b, n, _] = t.dims();
