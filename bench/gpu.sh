@@ -84,10 +84,10 @@ PY
     mv "$out/gpu.json.partial" "$out/gpu.json"
 }
 
-bench() { # backend backbone batch iterations [variant]
+bench() { # backend backbone batch iterations [method]
     local name="ccl-$1-$2${5:+-$5}"
     step "$name" "$limit" "$ccl" bench --backend "$1" --backbone "$2" --batch "$3" --iterations "$4" \
-        ${5:+--variant "$5"} --json "$tmp/$name.json"
+        ${5:+--method "$5"} --json "$tmp/$name.json"
     merge
 }
 

@@ -1,4 +1,4 @@
-//! Atomic file output.
+//! Atomic file output, and a lock for files that several processes rewrite.
 //!
 //! Everything ccl writes goes to a temporary name beside the target and is renamed into place,
 //! so a killed process never leaves a half-written file under the final name.
@@ -94,5 +94,27 @@ mod tests {
         assert_eq!(r("/data/demo/dcc", "/data/site"), Path::new("../demo/dcc"));
         assert_eq!(r("/data/site", "/data/site"), Path::new("."));
         assert_eq!(r("/data/site/a", "/data/site"), Path::new("a"));
+    }
+}
+
+/// An exclusive lock on a folder, held until dropped: processes that rewrite the same files
+/// of one folder (the shards of an experiment writing its table) take turns. The lock is the
+/// operating system's on `<dir>/.ccl-lock`, released when the process ends however it ends.
+pub struct FolderLock {
+    _file: File,
+}
+
+impl FolderLock {
+    pub fn acquire(dir: &Path) -> Result<FolderLock> {
+        fs::create_dir_all(dir).at(dir)?;
+        let path = dir.join(".ccl-lock");
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .at(&path)?;
+        file.lock().at(&path)?;
+        Ok(FolderLock { _file: file })
     }
 }

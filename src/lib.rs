@@ -9,6 +9,7 @@
 pub mod allocator;
 pub mod backend;
 pub mod bench;
+pub mod cli;
 pub mod data;
 pub mod error;
 pub mod eval;

@@ -173,6 +173,7 @@ fn an_environment_with_nothing_to_score_is_an_error() {
     );
     let (code, _, stderr) = ccl(&[
         "eval",
+        "--protocol",
         path.to_str().unwrap(),
         "--descriptor",
         "scancontext",
@@ -214,6 +215,7 @@ fn cli_eval_writes_json_and_export() {
     let proto = smoke_protocol();
     let (code, stdout, stderr) = ccl(&[
         "eval",
+        "--protocol",
         proto.to_str().unwrap(),
         "--descriptor",
         "scancontext",
@@ -262,7 +264,7 @@ fn cli_eval_writes_json_and_export() {
 #[test]
 fn cli_summary_and_show() {
     let proto = smoke_protocol();
-    let (code, stdout, stderr) = ccl(&["data", "summary", proto.to_str().unwrap()]);
+    let (code, stdout, stderr) = ccl(&["data", "summary", "--protocol", proto.to_str().unwrap()]);
     assert_eq!(code, 0, "{stderr}");
     for name in ["oxford", "dcc", "riverside", "inhouse"] {
         assert!(stdout.contains(name), "{stdout}");
@@ -271,6 +273,7 @@ fn cli_summary_and_show() {
     let (code, _, stderr) = ccl(&[
         "data",
         "show",
+        "--protocol",
         proto.to_str().unwrap(),
         "--out",
         out.path().to_str().unwrap(),
@@ -293,7 +296,13 @@ fn cli_errors_are_one_line_with_the_file() {
         .unwrap()
         .replace("points = 4096", "points = 4096\npoints_per_cloud = 3");
     std::fs::write(&bad, text).unwrap();
-    let (code, _, stderr) = ccl(&["eval", bad.to_str().unwrap(), "--descriptor", "scancontext"]);
+    let (code, _, stderr) = ccl(&[
+        "eval",
+        "--protocol",
+        bad.to_str().unwrap(),
+        "--descriptor",
+        "scancontext",
+    ]);
     assert_eq!(code, 1);
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     assert!(
@@ -303,6 +312,7 @@ fn cli_errors_are_one_line_with_the_file() {
     let (code, _, stderr) = ccl(&[
         "data",
         "summary",
+        "--protocol",
         dir.path().join("missing.toml").to_str().unwrap(),
     ]);
     assert_eq!(code, 1);
@@ -334,6 +344,7 @@ fn cli_errors_are_one_line_with_the_file() {
     std::fs::write(&file, [0u8; 10]).unwrap();
     let (code, _, stderr) = ccl(&[
         "eval",
+        "--protocol",
         copy.join("protocol.toml").to_str().unwrap(),
         "--descriptor",
         "scancontext",

@@ -24,6 +24,7 @@ fn options(tmp: &Path, out: &str) -> RunOptions {
         backbones: vec![],
         seeds: vec![],
         variants: vec![],
+        shard: None,
     }
 }
 
@@ -125,6 +126,7 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
         "metrics",
         dir.join("recall_matrix.csv").to_str().unwrap(),
         "--json",
+        "-",
     ]);
     assert_eq!(code, 0, "{stderr}");
     let scored: serde_json::Value = serde_json::from_str(&stdout).unwrap();
@@ -395,6 +397,7 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     let protocol = tmp.path().join("data/smoke/protocol.toml");
     let (code, _, stderr) = common::ccl(&[
         "eval",
+        "--protocol",
         protocol.to_str().unwrap(),
         "--checkpoint",
         dir.join("step3.bpk").to_str().unwrap(),
@@ -686,6 +689,136 @@ name = "a"
         e.contains("plain.toml")
             && e.contains("no validation split")
             && e.contains("validation_sequences"),
+        "{e}"
+    );
+}
+
+/// Two shards of the smoke experiment, run as concurrent processes into one folder, leave the
+/// folder a single unsharded run leaves: the same cells with the same numbers, the same table.
+#[test]
+fn concurrent_shards_fill_one_folder_as_one_run_does() {
+    let tmp = tempfile::tempdir().unwrap();
+    let shared = tmp.path().join("shared");
+    let protocol = common::smoke_protocol();
+    let shard = |k: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_ccl"))
+            .arg("run")
+            .arg(smoke_experiment())
+            .arg("--protocol")
+            .arg(&protocol)
+            .arg("--out")
+            .arg(&shared)
+            .args(["--shard", k])
+            .current_dir(tmp.path())
+            .output()
+            .unwrap()
+    };
+    let (one, two) = std::thread::scope(|s| {
+        let one = s.spawn(|| shard("1/2"));
+        let two = s.spawn(|| shard("2/2"));
+        (one.join().unwrap(), two.join().unwrap())
+    });
+    for out in [&one, &two] {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // Each shard trained a part of the four cells, and together they trained all of them.
+    let log = std::fs::read_to_string(shared.join("log.txt")).unwrap();
+    let held = |k: &str| {
+        log.lines()
+            .find_map(|l| l.strip_prefix(&format!("shard {k}: ")))
+            .and_then(|l| l.split_whitespace().next())
+            .and_then(|n| n.parse::<usize>().ok())
+            .unwrap_or_else(|| panic!("no line for shard {k}:\n{log}"))
+    };
+    assert!(held("1/2") > 0 && held("2/2") > 0, "{log}");
+    assert_eq!(held("1/2") + held("2/2"), 4, "{log}");
+
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
+    let mut single = options(tmp.path(), "single");
+    single.protocol = Some(protocol.clone());
+    let (single, cells) = run(&smoke_experiment(), &single).unwrap();
+    let read = |dir: &Path| -> Vec<ccl::experiment::report::CellResult> {
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap())
+                .unwrap();
+        serde_json::from_value(json["cells"].clone()).unwrap()
+    };
+    let untimed = |mut cells: Vec<ccl::experiment::report::CellResult>| {
+        cells.iter_mut().for_each(|c| c.train_seconds = 0.0);
+        cells
+    };
+    assert_eq!(cells.len(), 4);
+    assert_eq!(untimed(read(&shared)), untimed(read(&single)));
+    // The tables agree but for the training times.
+    let table = |dir: &Path| {
+        let text = std::fs::read_to_string(dir.join("table.md")).unwrap();
+        text.lines()
+            .map(|l| match l.find(", training ") {
+                Some(at) => l[..at].to_string(),
+                None => l.to_string(),
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(table(&shared), table(&single));
+}
+
+/// The calibration on the smoke preset: every environment gets its frozen, trained and
+/// next-step rows, consistent with the cell's own recall matrix, and the table says so.
+#[test]
+fn a_calibration_measures_every_environment_of_a_cell() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(smoke_experiment()).unwrap();
+    let (head, _) = text.split_once("[[variant]]").unwrap();
+    let calibration = tmp.path().join("calibration.toml");
+    let body = head.replace(
+        "preset = \"smoke\"",
+        "preset = \"smoke\"\ncalibration = true",
+    ) + "[[variant]]\nname = \"fine-tuning\"\nobjective = \"triplet\"\n";
+    std::fs::write(&calibration, &body).unwrap();
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
+    let mut opts = options(tmp.path(), "out");
+    opts.protocol = Some(common::smoke_protocol());
+    let (out, cells) = run(&calibration, &opts).unwrap();
+    let cell = &cells[0];
+    assert_eq!(cell.calibration.len(), 4);
+    for (e, row) in cell.calibration.iter().enumerate() {
+        assert_eq!(row.environment, cell.environments[e]);
+        // The trained network is the cell's own, scored as its recall matrix scored it.
+        assert_eq!(row.trained, cell.recall_matrix[e][e], "{}", row.environment);
+        assert_eq!(row.after_next, cell.recall_matrix.get(e + 1).map(|r| r[e]));
+        assert_eq!(row.reestimated.is_some(), e + 1 < 4);
+        for v in [row.frozen, row.trained].into_iter().chain(row.reestimated) {
+            assert!((0.0..=100.0).contains(&v), "{row:?}");
+        }
+        let split = row.trained_split;
+        assert!(split.near_queries + split.far_queries > 0, "{row:?}");
+    }
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(
+        table.contains("## Calibration, fine-tuning / pointnetvlad-small"),
+        "{table}"
+    );
+    assert!(
+        table.contains("Learnable: trained ≥ 2 × frozen on"),
+        "{table}"
+    );
+    // The rows live in the cell folder: a rerun keeps them without recomputing.
+    let again = run(&calibration, &opts).unwrap().1;
+    assert_eq!(again[0].calibration, cell.calibration);
+    // A calibration measures a recipe; it is not a sweep.
+    let both = tmp.path().join("both.toml");
+    std::fs::write(
+        &both,
+        body.clone() + "\n[sweep]\nlearning_rate = [1e-3]\nepochs = [1]\n",
+    )
+    .unwrap();
+    let e = run(&both, &opts).unwrap_err().to_string();
+    assert!(
+        e.contains("both.toml") && e.contains("`calibration`"),
         "{e}"
     );
 }

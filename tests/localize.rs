@@ -121,6 +121,7 @@ fn held_out_scans_are_localised_at_the_evaluated_recall() {
         "--top",
         "3",
         "--json",
+        "-",
     ];
     for f in &files {
         args.extend(["--scan", f.as_str()]);
@@ -184,6 +185,7 @@ fn a_bag_of_an_indexed_drive_finds_its_own_scans_and_other_checkpoints_are_refus
         "--top",
         "1",
         "--json",
+        "-",
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("ms per scan"), "{err}");

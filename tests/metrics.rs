@@ -27,7 +27,7 @@ fn write(dir: &std::path::Path, name: &str, text: &str) -> String {
 fn published_matrix_gives_the_published_figures() {
     let tmp = tempfile::tempdir().unwrap();
     let path = write(tmp.path(), "lifelongpr.csv", LIFELONGPR_FT_CSV);
-    let (code, stdout, stderr) = common::ccl(&["metrics", &path, "--json"]);
+    let (code, stdout, stderr) = common::ccl(&["metrics", &path, "--json", "-"]);
     assert_eq!(code, 0, "{stderr}");
     let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     for (key, published) in [
@@ -181,7 +181,7 @@ fn bad_matrix_files_are_refused_naming_the_file_and_the_cell() {
     assert!(stderr.contains("/nonexistent/m.csv"), "{stderr}");
     // Joint training's one row is a valid matrix.
     let path = write(tmp.path(), "joint-ok.csv", "after_step,a,b\njoint,50,60\n");
-    let (code, stdout, stderr) = common::ccl(&["metrics", &path, "--json"]);
+    let (code, stdout, stderr) = common::ccl(&["metrics", &path, "--json", "-"]);
     assert_eq!(code, 0, "{stderr}");
     let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(s["mir_at_1"], 55.0);

@@ -5,7 +5,7 @@ use super::knn::Descriptors;
 use super::recall::EnvironmentRecall;
 use crate::data::environment::Environment;
 use crate::error::Result;
-use crate::fsutil::{write_atomic, write_atomic_with};
+use crate::fsutil::write_atomic_with;
 use std::io::Write;
 use std::path::Path;
 
@@ -65,11 +65,8 @@ pub fn write_export(dir: &Path, envs: &[Environment], descriptors: &[Descriptors
     })
 }
 
-/// Writes `{"environments": [...]}`.
-pub fn write_recall_json(path: &Path, recalls: &[EnvironmentRecall]) -> Result<()> {
+/// `{"environments": [...]}`, as `ccl eval --json` writes it.
+pub fn recall_json(recalls: &[EnvironmentRecall]) -> String {
     let json = serde_json::json!({ "environments": recalls });
-    write_atomic(
-        path,
-        (serde_json::to_string_pretty(&json).unwrap() + "\n").as_bytes(),
-    )
+    serde_json::to_string_pretty(&json).expect("recalls serialise") + "\n"
 }

@@ -7,5 +7,6 @@ pub mod knn;
 pub mod learned;
 pub mod matrix_file;
 pub mod metrics;
+pub mod near_far;
 pub mod recall;
 pub mod scancontext;

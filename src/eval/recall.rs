@@ -159,13 +159,14 @@ pub fn scorable_pairs(
         .collect()
 }
 
-/// For every ordered pair of sessions of one group (database i, queries j), i ≠ j: for each of
-/// j's queries with a true neighbour in i's database, the distance to its nearest database scan.
+/// For every ordered pair of sessions of one group (database i, queries j), i ≠ j: each of
+/// j's queries with a true neighbour in i's database (its row), with the distance to its
+/// nearest database scan.
 pub fn pair_offsets(
     positions: &[[f64; 2]],
     sessions: &[Session],
     threshold_m: f64,
-) -> Vec<(usize, usize, Vec<f64>)> {
+) -> Vec<(usize, usize, Vec<(usize, f64)>)> {
     let mut out = vec![];
     for (i, db) in sessions.iter().enumerate() {
         let db_pos: Vec<[f64; 2]> = db.database.iter().map(|&d| positions[d]).collect();
@@ -180,6 +181,7 @@ pub fn pair_offsets(
                 .filter_map(|&r| {
                     let near = index.within(positions[r], threshold_m);
                     nearest(positions[r], near.into_iter().map(|c| db_pos[c as usize]))
+                        .map(|d| (r, d))
                 })
                 .collect();
             out.push((i, j, offsets));

@@ -279,6 +279,11 @@ pub struct Experiment {
     /// A sweep: every variant trains at every grid point, scored on the validation split only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sweep: Option<Sweep>,
+    /// The benchmark's calibration: cells scored on the validation split, and per environment
+    /// the frozen network, the trained one, the next step's loss, the near / far split and
+    /// the recall with BatchNorm re-estimated ([`super::calibration`]).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub calibration: bool,
     #[serde(rename = "variant")]
     pub variants: Vec<Variant>,
 }
@@ -356,9 +361,10 @@ impl Experiment {
         variant.training(&base)
     }
 
-    /// Cells are scored on the validation split (a sweep) instead of the test sets.
+    /// Cells are scored on the validation split (a sweep, a calibration) instead of the test
+    /// sets.
     pub fn scores_validation(&self) -> bool {
-        self.sweep.is_some()
+        self.sweep.is_some() || self.calibration
     }
 
     pub fn validate(&self) -> std::result::Result<(), String> {
@@ -398,6 +404,25 @@ impl Experiment {
             }
             if self.transfer || self.steps.is_some() {
                 return Err("[sweep] runs the whole protocol: no `transfer` or `steps`".into());
+            }
+        }
+        if self.calibration {
+            if self.sweep.is_some() {
+                return Err(
+                    "`calibration` measures a recipe; a [sweep] chooses one: not both".into(),
+                );
+            }
+            if self.transfer || self.steps.is_some() {
+                return Err(
+                    "`calibration` follows every step of the protocol: no `transfer` or `steps`"
+                        .into(),
+                );
+            }
+            if let Some(v) = self.variants.iter().find(|v| v.joint) {
+                return Err(format!(
+                    "variant `{}`: `calibration` needs a step per environment; joint training has one",
+                    v.name
+                ));
             }
         }
         let mut names = std::collections::HashSet::new();

@@ -494,6 +494,7 @@ mod tests {
             forgetting_tracker: 0.0,
             memory: vec![vec![]; 3],
             train_seconds: 1.0,
+            calibration: vec![],
             recall_matrix: m,
         }
     }

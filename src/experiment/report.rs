@@ -39,6 +39,9 @@ pub struct CellResult {
     /// Memory pairs per environment after each step (empty rows without memory).
     pub memory: Vec<Vec<usize>>,
     pub train_seconds: f64,
+    /// A calibration experiment's rows, one per environment ([`super::calibration`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub calibration: Vec<super::calibration::CalibrationRow>,
 }
 
 /// Mean and sample standard deviation.
@@ -107,6 +110,16 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
     }
     if exp.sweep.is_some() {
         s += &sweep_table(exp, cells);
+    }
+    if exp.calibration {
+        for v in &exp.variants {
+            for b in &exp.all_backbones() {
+                if let Some(t) = super::calibration::table(cells, &v.name, b) {
+                    s += &t;
+                    s += "\n";
+                }
+            }
+        }
     }
     s += "| variant | backbone | mR@1 | mIR@1 | F | F (tracker) | seeds |\n|---|---|---|---|---|---|---|\n";
     for v in &exp.cell_variants() {

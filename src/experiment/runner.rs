@@ -2,8 +2,10 @@
 //! step, with a checkpoint and a recall row after each step, resumable from the last finished
 //! step of every cell.
 
+use super::calibration;
 use super::config::{Experiment, Variant};
 use super::report::{write_reports, CellResult};
+use super::shard::Shard;
 use crate::backend::BackendKind;
 use crate::data::environment::{load_all, Environment, HeldOut, LoadParts};
 use crate::data::protocol::Protocol;
@@ -11,7 +13,7 @@ use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
 use crate::eval::learned::{evaluate_held_out, ModelEmbedder};
 use crate::eval::metrics::JOINT;
-use crate::fsutil::write_atomic;
+use crate::fsutil::{write_atomic, FolderLock};
 use crate::learn::dataset::TrainingSet;
 use crate::learn::learner::{init_backbone, ContinualLearner, TrainLog};
 use crate::learn::memory::MemoryBank;
@@ -37,7 +39,7 @@ pub struct RunOptions {
     /// … or this protocol file.
     pub protocol: Option<PathBuf>,
     pub backend: BackendKind,
-    /// Output folder (default `results/<name>`).
+    /// Output folder (default [`default_out`]).
     pub out: Option<PathBuf>,
     /// Where presets are generated (default `data`).
     pub data_root: PathBuf,
@@ -49,6 +51,36 @@ pub struct RunOptions {
     /// Run only these of the experiment's variants, by their names in the file (all when
     /// empty; a sweep's variant at every grid point).
     pub variants: Vec<String>,
+    /// Train only this part of the selected cells; the others are left to other processes.
+    pub shard: Option<Shard>,
+}
+
+/// Where user runs go unless told otherwise: `runs/`, never over the committed references.
+pub const RUNS: &str = "runs";
+
+/// The committed reference results.
+pub const RESULTS: &str = "results";
+
+/// An experiment's place below `runs/` and `results/`: its file's path below `experiments/`
+/// without the extension (`experiments/sweeps/minkloc3d-small.toml` → `sweeps/minkloc3d-small`),
+/// or its name for a file elsewhere.
+pub fn experiment_place(experiment: &Path, exp: &Experiment) -> PathBuf {
+    cwd_relative(experiment)
+        .strip_prefix("experiments")
+        .ok()
+        .map(|p| p.with_extension(""))
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or_else(|| PathBuf::from(&exp.name))
+}
+
+/// The folder `ccl run` writes without `--out`: `runs/<place>`.
+pub fn default_out(experiment: &Path, exp: &Experiment) -> PathBuf {
+    Path::new(RUNS).join(experiment_place(experiment, exp))
+}
+
+/// The committed reference results of an experiment: `results/<place>`.
+pub fn reference_folder(experiment: &Path, exp: &Experiment) -> PathBuf {
+    Path::new(RESULTS).join(experiment_place(experiment, exp))
 }
 
 /// The recall row written after each finished step of a cell.
@@ -95,7 +127,9 @@ pub fn resolve_protocol(exp: &Experiment, opts: &RunOptions) -> Result<PathBuf> 
             progress: opts.progress,
             realism: crate::sim::Realism::full(),
         };
-        // A preset's folder is a cache: made when missing, remade when an older generator made it.
+        // A preset's folder is a cache: made when missing, remade when an older generator made
+        // it, by one process at a time (shards starting together wait for the first).
+        let _turn = FolderLock::acquire(&opts.data_root)?;
         let current = Protocol::load(&path)
             .ok()
             .is_some_and(|p| p.benchmark.as_ref() == Some(&options.identity()));
@@ -190,7 +224,7 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
     let out = opts
         .out
         .clone()
-        .unwrap_or_else(|| Path::new("results").join(&exp.name));
+        .unwrap_or_else(|| default_out(experiment, &exp));
     std::fs::create_dir_all(&out).at(&out)?;
     let benchmark = benchmark_label(&protocol);
     check_benchmark(&out, &benchmark)?;
@@ -273,6 +307,8 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         split,
                         backend: opts.backend,
                     };
+                    let cell = cell_name(&variant.name, name, seed, on.as_deref());
+                    let in_shard = opts.shard.is_none_or(|s| s.holds(&cell));
                     let ctx = CellContext {
                         exp: &exp,
                         variant,
@@ -284,41 +320,91 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         tuples: &tuples,
                         device: &device,
                         train_device: &train_device,
-                        dir: out.join("cells").join(cell_name(
-                            &variant.name,
-                            name,
-                            seed,
-                            on.as_deref(),
-                        )),
+                        dir: out.join("cells").join(&cell),
                         log: &log,
                         progress: opts.progress,
                         training: training.clone(),
                         fingerprint: cell_fingerprint(&input),
                         first_step: first_step_fingerprint(&input, &envs[0].spec.name),
                     };
-                    grid.push((selected(variant, name, seed), ctx));
+                    grid.push((selected(variant, name, seed) && in_shard, ctx));
                 }
             }
         }
     }
-    // Every finished cell is in the reports from the start, so a run stopped part-way leaves
-    // a table of everything finished, not only of the cells it reached.
-    let mut done: Vec<Option<CellResult>> = grid.iter().map(|(_, c)| finished_cell(c)).collect();
-    for (k, (selected, ctx)) in grid.iter().enumerate() {
+    if let Some(shard) = opts.shard {
+        let mine = grid.iter().filter(|(selected, _)| *selected).count();
+        log.line(&format!("shard {shard}: {mine} of the selected cells"));
+    }
+    // The reports hold every finished cell in the folder, rescanned after each cell: a run
+    // stopped part-way leaves a table of everything finished, and of shards training into one
+    // folder, whichever finishes last writes the whole table.
+    for (selected, ctx) in &grid {
         if *selected {
-            done[k] = Some(run_cell(ctx)?);
-            let so_far: Vec<CellResult> = done.iter().flatten().cloned().collect();
-            write_reports(&out, &exp, &benchmark, &so_far)?;
+            run_cell(ctx)?;
+            if exp.calibration {
+                calibrate_cell(ctx)?;
+            }
+            write_folder_reports(&out, &exp, &benchmark, &grid)?;
         }
     }
-    let cells: Vec<CellResult> = done.into_iter().flatten().collect();
-    write_reports(&out, &exp, &benchmark, &cells)?;
+    let cells = write_folder_reports(&out, &exp, &benchmark, &grid)?;
     log.line(&format!(
         "finished in {:.1} s; results in {}",
         start.elapsed().as_secs_f64(),
         out.display()
     ));
     Ok((out, cells))
+}
+
+/// Writes the reports of every finished cell of the grid, under the folder's lock so that
+/// processes sharing the folder take turns; the cells written.
+fn write_folder_reports(
+    out: &Path,
+    exp: &Experiment,
+    benchmark: &str,
+    grid: &[(bool, CellContext)],
+) -> Result<Vec<CellResult>> {
+    let _turn = FolderLock::acquire(out)?;
+    let cells: Vec<CellResult> = grid.iter().filter_map(|(_, c)| finished_cell(c)).collect();
+    write_reports(out, exp, benchmark, &cells)?;
+    Ok(cells)
+}
+
+/// A calibration cell's rows, computed from its checkpoints once it has finished and kept in
+/// the cell folder (committed results carry the rows, not the checkpoints).
+fn calibrate_cell(c: &CellContext) -> Result<()> {
+    if calibration::load(&c.dir)?.is_some() {
+        return Ok(());
+    }
+    let steps = cell_steps(c).len();
+    if let Some(k) = (0..steps).find(|&k| !step_files(&c.dir, k).checkpoint.is_file()) {
+        return Err(Error::config(
+            &c.dir.join("cell.toml"),
+            format!(
+                "no checkpoint of step {} to calibrate (copied without its checkpoints?); remove the cell folder to train it again",
+                k + 1
+            ),
+        ));
+    }
+    let label = format!("{} / {} / seed {}", c.variant.name, c.backbone, c.seed);
+    let start = Instant::now();
+    let rows = calibration::Calibrate {
+        envs: c.envs,
+        entry: backbone(c.backbone)?,
+        seed: c.seed,
+        batch: 2 * c.training.pairs_per_batch,
+        eval_batch: c.exp.eval_batch,
+        device: c.device,
+        train_device: c.train_device,
+    }
+    .rows(steps, &|k| load_encoder(c, k))?;
+    calibration::save(&c.dir, &rows)?;
+    c.log.line(&format!(
+        "{label}: calibrated in {:.1} s",
+        start.elapsed().as_secs_f64()
+    ));
+    Ok(())
 }
 
 /// Whether two resolved configurations agree on everything but their backbones and seeds:
@@ -534,9 +620,15 @@ fn other_cells(c: &CellContext) -> Vec<PathBuf> {
 /// finished steps than `c`'s, if any.
 fn reusable_cell(c: &CellContext, total: usize) -> Option<PathBuf> {
     let own = finished_steps(&c.dir, total);
+    // A calibration needs the checkpoints of every step, or rows already computed from them.
+    let calibrates = |dir: &Path| {
+        calibration::load(dir).ok().flatten().is_some()
+            || (0..total).all(|k| step_files(dir, k).checkpoint.is_file())
+    };
     other_cells(c)
         .into_iter()
         .filter(|dir| has_fingerprint(dir, &c.fingerprint))
+        .filter(|dir| !c.exp.calibration || calibrates(dir))
         .map(|dir| (finished_steps(&dir, total), dir))
         .filter(|(steps, _)| *steps > own)
         .max_by_key(|(steps, _)| *steps)
@@ -585,7 +677,7 @@ fn copy_cell(from: &Path, to: &Path) -> Result<()> {
     for entry in std::fs::read_dir(from).at(from)?.flatten() {
         let name = entry.file_name();
         let name = name.to_string_lossy();
-        if name.starts_with("step") || name.starts_with("row") {
+        if name.starts_with("step") || name.starts_with("row") || name == calibration::FILE {
             let target = to.join(entry.file_name());
             std::fs::copy(entry.path(), &target).at(&target)?;
         }
@@ -876,6 +968,7 @@ fn cell_result(c: &CellContext, steps: Vec<String>, records: &[StepRecord]) -> C
         recall_matrix: matrix,
         memory: records.iter().map(|r| r.memory.clone()).collect(),
         train_seconds: records.iter().map(|r| r.train_seconds).sum(),
+        calibration: calibration::load(&c.dir).ok().flatten().unwrap_or_default(),
     };
     cell.rescore();
     cell

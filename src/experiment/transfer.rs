@@ -187,6 +187,7 @@ mod tests {
             forgetting_tracker: 0.0,
             memory: vec![vec![]],
             train_seconds: 0.0,
+            calibration: vec![],
         }
     }
 

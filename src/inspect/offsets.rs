@@ -20,7 +20,7 @@ pub fn query_offsets(set: &ScanSet, eval: &EvalProtocol) -> Vec<f64> {
         EvalProtocol::MultiSession { sessions, .. } => {
             pair_offsets(&positions, sessions, threshold)
                 .into_iter()
-                .flat_map(|(_, _, offsets)| offsets)
+                .flat_map(|(_, _, offsets)| offsets.into_iter().map(|(_, d)| d))
                 .collect()
         }
         EvalProtocol::SingleSession {

@@ -15,5 +15,6 @@ pub mod memory;
 pub mod momentum;
 pub mod pairs;
 pub mod pool;
+pub mod recalibrate;
 pub mod strategy;
 pub mod triplet;

@@ -167,7 +167,7 @@ pub fn method(name: &str) -> Result<Strategy, String> {
         .map(|(_, s)| *s)
         .ok_or_else(|| {
             format!(
-                "unknown variant `{name}` (known: {})",
+                "unknown method `{name}` (known: {})",
                 METHODS
                     .iter()
                     .map(|(n, _)| *n)
