@@ -1,11 +1,9 @@
 //! The allocator of ccl's programs: mimalloc, told to keep the memory it frees.
 //!
 //! A training step frees and reallocates activation buffers of tens of megabytes every batch.
-//! glibc's malloc hands such blocks back to the kernel at once; mimalloc purges them after a
-//! delay, which a step outlasts, so each batch's first touch of them faulted and the kernel
-//! zeroed them again (`clear_page_erms`, 9 % of a pointnetvlad-small training step under
-//! perf). Kept, they cost the process its peak footprint for the rest of the run, which is
-//! what a training process reaches every batch anyway.
+//! Handed back to the kernel, every batch's first touch of them would fault and be zeroed
+//! again; kept, they cost the process its peak footprint, which a training process reaches
+//! every batch anyway.
 
 pub use mimalloc::MiMalloc;
 

@@ -24,8 +24,7 @@ pub enum BackendKind {
 }
 
 impl BackendKind {
-    /// The CPU backend used when none is named: the faster one in `ccl bench` on the reference
-    /// machine (see the README).
+    /// The CPU backend used when none is named: the one ccl's fused operations run on.
     pub const DEFAULT: BackendKind = BackendKind::Flex;
 
     pub fn name(self) -> &'static str {
@@ -142,9 +141,8 @@ fn probe(device: &Device) -> std::result::Result<(), String> {
 
 /// Keeps `matrixmultiply`, the GEMM of ccl's own flex operations (and of the ndarray backend),
 /// on the calling thread. ccl calls it from rayon tasks that already occupy every core; its
-/// own thread pool on top of them oversubscribed the cores (pointnetvlad-small on flex, 30
-/// batches, three alternations: training 113.8 → 138.6 clouds/s, inference 430 → 521). A
-/// `MATMUL_NUM_THREADS` the user sets is kept. Call it first thing in `main`, before any
+/// own thread pool on top of them would oversubscribe the cores. A `MATMUL_NUM_THREADS` the
+/// user sets is kept. Call it first thing in `main`, before any
 /// thread starts: `matrixmultiply` reads the variable once, at its first product.
 pub fn gemm_on_calling_threads() {
     if std::env::var_os("MATMUL_NUM_THREADS").is_none() {
@@ -160,11 +158,9 @@ const POOL_STACK: usize = 8 << 20;
 /// flex operations split their work. Called from any other thread, every parallel operation
 /// is a hand-off: the caller queues it, sleeps until the pool has finished it and is woken,
 /// and between two operations the pool's threads, finding no work, fall asleep too and must
-/// be woken for the next one. A training step is thousands of such operations: in
-/// logg3d-small's, the pool's two threads slept and woke about 2,500 times a second each,
-/// running 0.3 ms at a time, and both cores were 19 % idle. On a pool thread the command
-/// takes part in each operation's work itself (the same bench: a fifth of the sleeps). Call
-/// it from `main`, before anything has used the pool.
+/// be woken for the next one, and a training step is thousands of such operations. On a pool
+/// thread the command takes part in each operation's work itself. Call it from `main`, before
+/// anything has used the pool.
 pub fn run_on_pool<R: Send>(command: impl FnOnce() -> R + Send) -> R {
     // An error means the pool was already built (not from `main`); it is used as it is.
     let _ = rayon::ThreadPoolBuilder::new()

@@ -2,10 +2,9 @@
 //! peak memory. Speed is measured here, never asserted in tests.
 //!
 //! Every timed batch is timed on its own too, and the median batch's rate is reported beside
-//! the mean. On a virtual machine a batch that first touches fresh memory can stall while the
-//! kernel zeroes pages for it: on the 2-core machine, runs whose system time was 0.7–1.8 s
-//! (0.15 s in quiet ones) had pointnetvlad-small training batches of 327–510 ms among ones of
-//! 122–142 ms, so a mean over a few batches says more about the host than about the code.
+//! the mean: on a virtual machine a batch that first touches fresh memory can stall while the
+//! kernel zeroes pages for it, so a mean over a few batches says as much about the host as
+//! about the code (docs/speed.md).
 
 use crate::backend::BackendKind;
 use crate::data::tuples::Tuples;

@@ -83,20 +83,6 @@ pub fn relative_path(target: &Path, base: &Path) -> PathBuf {
     out
 }
 
-#[cfg(test)]
-mod tests {
-    use super::relative_path;
-    use std::path::Path;
-
-    #[test]
-    fn relative_paths() {
-        let r = |t: &str, b: &str| relative_path(Path::new(t), Path::new(b));
-        assert_eq!(r("/data/demo/dcc", "/data/site"), Path::new("../demo/dcc"));
-        assert_eq!(r("/data/site", "/data/site"), Path::new("."));
-        assert_eq!(r("/data/site/a", "/data/site"), Path::new("a"));
-    }
-}
-
 /// An exclusive lock on a folder, held until dropped: processes that rewrite the same files
 /// of one folder (the shards of an experiment writing its table) take turns. The lock is the
 /// operating system's on `<dir>/.ccl-lock`, released when the process ends however it ends.
@@ -116,5 +102,19 @@ impl FolderLock {
             .at(&path)?;
         file.lock().at(&path)?;
         Ok(FolderLock { _file: file })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::relative_path;
+    use std::path::Path;
+
+    #[test]
+    fn relative_paths() {
+        let r = |t: &str, b: &str| relative_path(Path::new(t), Path::new(b));
+        assert_eq!(r("/data/demo/dcc", "/data/site"), Path::new("../demo/dcc"));
+        assert_eq!(r("/data/site", "/data/site"), Path::new("."));
+        assert_eq!(r("/data/site/a", "/data/site"), Path::new("a"));
     }
 }

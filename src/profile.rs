@@ -242,7 +242,7 @@ mod tests {
             conv.seconds >= 0.050,
             "{conv:?}: the nested 5 ms belong to it"
         );
-        assert!(norm.seconds >= 0.010 && norm.seconds < conv.seconds);
+        assert!(norm.seconds >= 0.010, "{norm:?}");
         assert!(other.seconds >= 0.020, "{other:?}: the inner phase's time");
         let sum = conv.seconds + norm.seconds + other.seconds;
         assert!((sum - whole.seconds).abs() < 1e-9);

@@ -576,6 +576,15 @@ fn step_on_every_backend(
 /// Every batch's loss and KD term agree with the first backend's within `tolerance`
 /// (relative, or absolute below 1 and 0.01).
 fn assert_agree(results: &[(BackendKind, Vec<f64>, Vec<f64>)], tolerance: f64) {
+    let kinds: Vec<BackendKind> = results.iter().map(|r| r.0).collect();
+    assert!(
+        kinds.starts_with(&[BackendKind::Flex, BackendKind::Ndarray]),
+        "{kinds:?}: flex and ndarray are always compared"
+    );
+    assert!(
+        kinds.contains(&BackendKind::Wgpu) || std::env::var_os(common::SKIP_WGPU).is_some(),
+        "{kinds:?}: wgpu left out of the comparison"
+    );
     let (_, losses, kd) = &results[0];
     assert!(!losses.is_empty() && kd.len() == losses.len());
     for (kind, l, d) in &results[1..] {
@@ -614,7 +623,6 @@ fn backends_agree_on_a_ccl_step() {
             &encoder(&flex(), 6),
             config("[contrastive]\nnegatives = 8\ncontinual_negatives = \"all\""),
         );
-        assert_eq!(results.len(), backends().len());
         assert_agree(&results, 1e-3);
     });
 }

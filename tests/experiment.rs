@@ -519,23 +519,42 @@ fn unsupported_variants_and_bad_keys_are_refused() {
     );
 }
 
+/// Every experiment file under `dir` and its subfolders (protocol files excepted).
+fn experiment_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() && !path.ends_with("protocols") {
+            experiment_files(&path, out);
+        } else if path.extension().is_some_and(|e| e == "toml") {
+            out.push(path);
+        }
+    }
+}
+
 #[test]
 fn every_shipped_experiment_file_is_valid() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut files = vec![];
+    experiment_files(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments"),
+        &mut files,
+    );
     let mut names = vec![];
-    for entry in std::fs::read_dir(&dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.extension().is_some_and(|e| e == "toml") {
-            let e = ccl::experiment::config::Experiment::load(&path)
-                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            names.push(e.name);
-        }
+    for path in &files {
+        let e = ccl::experiment::config::Experiment::load(path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        names.push(e.name);
     }
     names.sort();
     assert!(
-        ["ablation", "methods", "smoke"]
-            .iter()
-            .all(|n| names.iter().any(|m| m == n)),
+        [
+            "ablation",
+            "methods",
+            "smoke",
+            "calibration",
+            "sweep-minkloc3d-small"
+        ]
+        .iter()
+        .all(|n| names.iter().any(|m| m == n)),
         "{names:?}"
     );
 }

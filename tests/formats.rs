@@ -259,11 +259,16 @@ fn missing_data_and_bad_protocols_are_config_errors() {
 
 #[test]
 fn shipped_protocols_parse() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/protocols");
-    for e in std::fs::read_dir(&dir).unwrap() {
-        let path = e.unwrap().path();
-        let p = Protocol::load(&path).unwrap_or_else(|e| panic!("{e}"));
-        let expected = if path.ends_with("paper.toml") { 4 } else { 1 };
-        assert_eq!(p.environments.len(), expected, "{}", path.display());
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut seen = 0;
+    for dir in ["configs/protocols", "experiments/probes/protocols"] {
+        for e in std::fs::read_dir(root.join(dir)).unwrap() {
+            let path = e.unwrap().path();
+            let p = Protocol::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            let expected = if path.ends_with("paper.toml") { 4 } else { 1 };
+            assert_eq!(p.environments.len(), expected, "{}", path.display());
+            seen += 1;
+        }
     }
+    assert_eq!(seen, 3);
 }

@@ -136,6 +136,10 @@ fn paper_pointnetvlad_has_its_published_size() {
         .parse()
         .unwrap();
     assert!((n - 19.8e6).abs() / 19.8e6 < 0.02, "{n} parameters");
+    // And exactly ccl's own configuration of it (pointnetvlad-small's too).
+    assert_eq!(n, 19_798_857.0);
+    let small = (backbone("pointnetvlad-small").unwrap().build)(&flex()).num_params();
+    assert_eq!(small, 1_257_177);
 }
 
 #[test]

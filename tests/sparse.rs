@@ -319,6 +319,11 @@ fn gem_matches_reference() {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
+    assert_eq!(
+        got.len(),
+        want.len(),
+        "one pooled value per cloud and channel"
+    );
     for (g, w) in got.iter().zip(&want) {
         assert!(
             (*g as f64 - w).abs() < 1e-4 * w.abs().max(1.0),
@@ -350,11 +355,18 @@ fn quantisation_handles_bad_and_uneven_input() {
 
 #[test]
 fn sparse_backbones_have_their_published_sizes() {
-    for (name, published) in [("minkloc3d", 1.06e6), ("logg3d", 8.8e6)] {
+    // The published sizes, and the exact count of ccl's own configuration of each.
+    for (name, published, exact) in [
+        ("minkloc3d", 1.06e6, 1_056_801),
+        ("minkloc3d-small", 1.06e6, 1_056_801),
+        ("logg3d", 8.8e6, 8_792_166),
+        ("logg3d-small", 8.8e6, 8_792_166),
+    ] {
         let entry = backbone(name).unwrap();
-        let n = (entry.build)(&flex()).num_params() as f64;
+        let n = (entry.build)(&flex()).num_params();
+        assert_eq!(n, exact, "{name}");
         assert!(
-            (n - published).abs() / published < 0.02,
+            (n as f64 - published).abs() / published < 0.02,
             "{name}: {n} parameters"
         );
     }

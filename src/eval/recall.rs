@@ -159,14 +159,17 @@ pub fn scorable_pairs(
         .collect()
 }
 
+/// A query's row and the distance to its nearest true match, in metres.
+pub type QueryOffset = (usize, f64);
+
 /// For every ordered pair of sessions of one group (database i, queries j), i ≠ j: each of
-/// j's queries with a true neighbour in i's database (its row), with the distance to its
-/// nearest database scan.
+/// j's queries with a true neighbour in i's database, with the distance to its nearest
+/// database scan.
 pub fn pair_offsets(
     positions: &[[f64; 2]],
     sessions: &[Session],
     threshold_m: f64,
-) -> Vec<(usize, usize, Vec<(usize, f64)>)> {
+) -> Vec<(usize, usize, Vec<QueryOffset>)> {
     let mut out = vec![];
     for (i, db) in sessions.iter().enumerate() {
         let db_pos: Vec<[f64; 2]> = db.database.iter().map(|&d| positions[d]).collect();

@@ -380,7 +380,7 @@ fn calibrate_cell(c: &CellContext) -> Result<()> {
     let steps = cell_steps(c).len();
     if let Some(k) = (0..steps).find(|&k| !step_files(&c.dir, k).checkpoint.is_file()) {
         return Err(Error::config(
-            &c.dir.join("cell.toml"),
+            c.dir.join("cell.toml"),
             format!(
                 "no checkpoint of step {} to calibrate (copied without its checkpoints?); remove the cell folder to train it again",
                 k + 1

@@ -1,12 +1,10 @@
 //! Adam as one pass per parameter tensor on flex.
 //!
-//! Burn's Adam updates each parameter with about a dozen element-wise operations (the weight
-//! decay, both moments, the square root, the bias corrections, the step), each a pass over
-//! the parameter; `ccl bench --profile` put them at 5 % of logg3d-small's training step. On
-//! flex this optimiser reads the parameter, its gradient and both moments once and writes the
-//! new parameter and moments, with Burn's arithmetic in Burn's order, so both give the same
-//! numbers (test below). Its state is Burn's `AdamState`; other backends, and AMSGrad, take
-//! Burn's Adam itself.
+//! Burn's Adam updates each parameter with about a dozen element-wise operations, each a pass
+//! over the parameter. On flex this optimiser reads the parameter, its gradient and both
+//! moments once and writes the new parameter and moments, with Burn's arithmetic in Burn's
+//! order, so both give the same numbers (test below). Its state is Burn's `AdamState`; other
+//! backends, and AMSGrad, take Burn's Adam itself.
 
 use crate::model::flex_op::{self, contiguous, values};
 use burn::backend::flex::FlexTensor;

@@ -110,7 +110,7 @@ impl Strategy {
     }
 }
 
-/// The methods of the comparison, by name (for `ccl bench --variant`). LifelongPR's memory
+/// The methods of the comparison, by name (for `ccl bench --method`). LifelongPR's memory
 /// policies are not a strategy's but the memory's (`[training.memory]`).
 pub const METHODS: &[(&str, Strategy)] = &[
     (

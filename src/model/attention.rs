@@ -3,16 +3,12 @@
 //! ([`super::prompt`]), where every point of a cloud attends to 64 query tokens in 4 heads
 //! of 2 channels.
 //!
-//! Composed from Burn's ops (a matmul, a division, a softmax, a matmul) it made and read the
-//! [B, 4, 1024, 64] scores four times per block, through matmuls whose inner dimension is 2:
-//! with 64 clouds a batch, one block's attention took about 110 ms forward and 165 ms backward
-//! on flex, over half the prompt's time and most of a LifelongPR step's. Here each row's 64
-//! scores, their softmax (`wide`'s vectorised exponential) and the weighted values are
-//! computed in registers, one batch item and head per task; the weights are kept for the
-//! backward, which makes every gradient in one pass over them. (Burn's own
-//! `module::attention` is fused on flex for inference only: under autodiff it is the
-//! composition.) Other backends and dtypes take the composition; both give the same numbers
-//! (tests below).
+//! Composed from Burn's ops it writes and reads the [B, heads, N, 64] scores four times per
+//! block through matmuls whose inner dimension is 2. Here each row's scores, their softmax and
+//! the weighted values are computed in registers, one batch item and head per task; the
+//! weights are kept for the backward, which makes every gradient in one pass over them.
+//! (Burn's own `module::attention` is fused on flex for inference only.) Other backends and
+//! dtypes take the composition; both give the same numbers (tests below).
 
 use super::flex_op::{self, contiguous, dims, owned, values};
 use crate::profile;

@@ -1,12 +1,10 @@
 //! Softmax over the channel axis of [B, C, N] (NetVLAD's soft assignment of every point to the
 //! clusters), as one flex operation, forward and backward.
 //!
-//! Burn's softmax is a composition of a max, an exponential, a sum and a division, whose two
-//! reductions run over the middle, strided axis; on flex they made PointNetVLAD-small's
-//! [32, 16, 1024] assignment cost 8–10 ms forward and backward, more than its 268 MFLOP
-//! aggregation product. Here each cloud is C contiguous rows of N: the maxima, sums and the
-//! backward's dot products run along the rows, one cloud per task. Other backends and dtypes
-//! take Burn's softmax; both give the same numbers (tests below).
+//! Burn's softmax reduces over the middle, strided axis. Here each cloud is C contiguous rows
+//! of N: the maxima, sums and the backward's dot products run along the rows, one cloud per
+//! task. Other backends and dtypes take Burn's softmax; both give the same numbers (tests
+//! below).
 
 use super::flex_op::{self, clouds, contiguous, dims, owned, values};
 use crate::profile;

@@ -2,14 +2,12 @@
 //!
 //! With running statistics BatchNorm is a fixed per-channel affine map, `scale · y + offset`,
 //! so it folds into the convolution before it: weights `scale · W`, bias `scale · b + offset`.
-//! The ReLU that follows runs on each cloud's output right after its product, while it is
-//! still in cache. Unfolded, the normalisation was one more pass over every activation in
-//! memory (a sixth of pointnetvlad-small's inference); folded it costs a few hundred
-//! multiply-adds per layer. Evaluation, the momentum encoder and the frozen teacher all run
-//! this way. Training keeps the two operations apart: batch statistics do not fold, and the
-//! backward needs both; only a T-Net's last layer, which is max-pooled, trains as one
-//! operation ([`super::conv_norm_max`]). Off flex (and with `ccl bench --unfused`) inference
-//! takes the two operations as well; the results agree within rounding (tests below).
+//! The ReLU that follows runs on each cloud's output right after its product, while it is in
+//! cache. Evaluation, the momentum encoder and the frozen teacher all run this way. Training
+//! keeps the two apart (batch statistics do not fold, and the backward needs both); only a
+//! T-Net's last layer, which is max-pooled, trains as one operation ([`super::conv_norm_max`]).
+//! Off flex (and with `ccl bench --unfused`) inference takes the two operations; the results
+//! agree within rounding (tests below).
 
 use super::conv_norm_max;
 use super::flex_op;

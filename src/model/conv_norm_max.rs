@@ -2,11 +2,10 @@
 //! ReLU → max-pool over the points, as one flex operation, forward and backward, without its
 //! [B, C_out, N] activations ever in memory.
 //!
-//! Composed, the layer wrote pointnetvlad-small's widest activations ([32, 256, 1024], 32 MB)
-//! five times and read them seven: the convolution's output, BatchNorm's statistics and
-//! output, the max-pool, and backward the max-pool's scattered gradient, BatchNorm's two
-//! passes and the convolution's two products with it. Two identities make all of it
-//! unnecessary:
+//! Composed, the layer writes its widest activations five times and reads them seven (the
+//! convolution's output, BatchNorm's statistics and output, the max-pool; backward the
+//! max-pool's scattered gradient, BatchNorm's two passes and the convolution's two products
+//! with it). Two identities make all of it unnecessary:
 //!
 //! - Forward, the normalisation is a monotone map per channel, so the pooled maximum is the
 //!   map of the raw channel's maximum (of its minimum where γ < 0). Each cloud's output is

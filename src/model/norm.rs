@@ -1,13 +1,11 @@
 //! BatchNorm, optionally followed by ReLU, as one operation.
 //!
-//! Every backbone normalises its activations with BatchNorm, most of them then apply ReLU. Burn
-//! composes a training-mode BatchNorm out of about ten element-wise passes forward and a dozen
-//! backward (two of them transposing copies), and ReLU adds three more: on PointNetVLAD's
-//! [B, C, N] activations that was a third of a training step. On the flex backend this module
-//! runs both as one backend-extension operation: one pass for the batch statistics and one for
-//! the output, and two passes backward (the sums, then the input gradient). Other backends,
-//! and dtypes other than f32, take Burn's composition; both paths give the same numbers
-//! (tests below), and running statistics are updated exactly as `BatchNorm::forward` does.
+//! Burn composes a training-mode BatchNorm from about ten element-wise passes forward and a
+//! dozen backward, and ReLU adds three more. On flex this module runs both as one
+//! backend-extension operation: one pass for the batch statistics and one for the output, two
+//! passes backward. Other backends and dtypes take Burn's composition; both paths give the same
+//! numbers (tests below), and running statistics are updated exactly as `BatchNorm::forward`
+//! does.
 
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -255,8 +253,7 @@ const LANES: usize = 2 * VECTOR;
 
 /// Σ terms(x, g) over two equally long rows of one channel, in [`LANES`] f32 sums (two
 /// vectors), then added in f64. Written with explicit vectors: from scalar code the compiler
-/// paired each lane's two terms in one vector and went through the lanes one by one, about
-/// 40 ms of a pointnetvlad-small training step (`ccl bench --profile`).
+/// paired each lane's two terms in one vector and went through the lanes one by one.
 #[inline(always)]
 pub(super) fn row_sums(
     xs: &[f32],

@@ -1,12 +1,10 @@
 //! The maximum of every channel over a cloud's points, [B, C, N] → [B, C] (the T-Nets'
 //! max-pool), as one flex operation, forward and backward.
 //!
-//! Burn's `max_dim` keeps each maximum's index, and its backward scatters the gradient into a
-//! tensor of zeros that flex allocates as a zeroed buffer and then copies once more to align
-//! it: on pointnetvlad-small's 32 MB [32, 256, 1024] activations that was about 5 % of a
-//! training step (perf). Here the forward keeps each maximum's index (the first point that
-//! holds it) and the backward writes the gradient in one pass over a fresh buffer. Other
-//! backends and dtypes take Burn's `max_dim`; both give the same numbers (tests below).
+//! Burn's `max_dim` backward scatters the gradient into a zeroed tensor and copies it once
+//! more. Here the forward keeps each maximum's index (the first point that holds it) and the
+//! backward writes the gradient in one pass over a fresh buffer. Other backends and dtypes take
+//! Burn's `max_dim`; both give the same numbers (tests below).
 
 use super::flex_op::{self, clouds, constant_rows, contiguous, dims, fresh_values, owned, values};
 use crate::profile;

@@ -1,17 +1,14 @@
 //! The 1×1 convolution of PointNet-style backbones, [B, C_in, N] → [B, C_out, N], as one flex
 //! operation, forward and backward.
 //!
-//! Composed from Burn's ops it is a broadcast matmul of the weight with every cloud and an
-//! added bias: flex's matmul runs its AVX2 kernels (53 GFLOP/s on these 2 cores for
-//! PointNetVLAD's widest layer, where PyTorch reaches about 137) into a freshly zeroed and
-//! copied output, and the bias is one more pass. Here each cloud's output starts as its bias
-//! and takes the product in place, through `matrixmultiply` (AVX-512 where the CPU has it:
-//! 118 GFLOP/s on the same layer); the backward runs the transposed products per cloud and
-//! sums the weight and bias gradients in cloud order, so the result does not depend on how
-//! threads split the work. Other backends and dtypes take the composition; both give the same
-//! numbers (tests below). Inference takes two variants without a backward, through
-//! [`super::conv_norm`]: one that also applies ReLU, one that max-pools each cloud's output
-//! over its points; both finish a cloud's output while it is in cache.
+//! Composed from Burn's ops it is a broadcast matmul into a freshly zeroed output and one more
+//! pass for the bias. Here each cloud's output starts as its bias and takes the product in
+//! place, through `matrixmultiply` (AVX-512 where the CPU has it); the backward runs the
+//! transposed products per cloud and sums the weight and bias gradients in cloud order, so the
+//! result does not depend on how threads split the work. Other backends and dtypes take the
+//! composition; both give the same numbers (tests below). Inference takes two variants without
+//! a backward, through [`super::conv_norm`]: one that also applies ReLU, one that max-pools
+//! each cloud's output over its points, each finishing a cloud's output while it is in cache.
 
 use super::flex_op::{
     self, clouds, constant_rows, contiguous, dims, fresh_values, gemm, owned, products_per_cloud,
@@ -227,9 +224,8 @@ const SIDE_BY_SIDE: usize = 8;
 
 /// The f64 total of every row of `n` values, each added up in order along its row, as
 /// `Iterator::sum` does (from −0). Rows go [`SIDE_BY_SIDE`] at a time: one row's sum is a
-/// chain of dependent additions, each waiting for the last, and a 1×1 convolution's bias
-/// gradient spent most of its time waiting (5 % of a pointnetvlad-small training step);
-/// eight independent chains keep the adder busy and give the same sums.
+/// chain of dependent additions, each waiting for the last; eight independent chains keep the
+/// adder busy and give the same sums.
 fn row_totals(rows: &[f32], n: usize) -> Vec<f64> {
     let mut totals = vec![-0.0f64; rows.len() / n];
     for (block, sums) in rows

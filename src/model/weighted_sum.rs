@@ -2,12 +2,10 @@
 //! cluster, the sum of the cloud's local features weighted by their soft assignment to the
 //! cluster, as one flex operation, forward and backward.
 //!
-//! Composed from Burn's ops it is `x.matmul(assign.swap_dims(1, 2))`. Its backward multiplies
-//! by transposed views, which flex's matmul first copies into fresh contiguous tensors (for
-//! PointNetVLAD-small, two [32, 256, 1024] copies per step): the backward took 5× the
-//! forward's time for 2× its FLOPs. Here all three products read the transposes in place
-//! through `matrixmultiply` (AVX-512 where the CPU has it), one cloud per task. Other backends
-//! and dtypes take the composition; both give the same numbers (tests below).
+//! Composed from Burn's ops it is `x.matmul(assign.swap_dims(1, 2))`, whose backward copies
+//! the transposed views into fresh tensors first. Here all three products read the transposes
+//! in place through `matrixmultiply`, one cloud per task. Other backends and dtypes take the
+//! composition; both give the same numbers (tests below).
 
 use super::flex_op::{self, clouds, contiguous, owned, products_per_cloud, values, Matrix};
 use crate::profile;

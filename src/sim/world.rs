@@ -680,8 +680,8 @@ mod tests {
             })
             .unwrap();
         // Front face of a box rotated by 0.3 rad, half-depth 2 along its local x.
-        let expected = 50.0 - 10.0 - 2.0 / 0.3f32.cos() + 0.0;
-        assert!((hit.t - expected).abs() < 0.6, "t = {}", hit.t);
+        let expected = 50.0 - 10.0 - 2.0 / 0.3f32.cos();
+        assert!((hit.t - expected).abs() < 1e-3, "t = {}", hit.t);
         assert!(hit.normal[0] < 0.0);
     }
 

@@ -117,16 +117,24 @@ pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0f32, f32::max)
 }
 
-/// Backends to compare: flex and ndarray always; wgpu when it has an adapter, and always in CI
-/// (where `.ci/run` installs the software Vulkan driver), so a missing driver fails the test.
+/// Set to leave wgpu out of the backend comparisons on a machine without a Vulkan driver.
+pub const SKIP_WGPU: &str = "CCL_SKIP_WGPU";
+
+/// Backends to compare: flex, ndarray and wgpu. A machine without a wgpu adapter fails the
+/// comparison (`.ci/run` installs Mesa's software Vulkan driver), unless `CCL_SKIP_WGPU` says
+/// to compare the CPU backends alone: a skip the test harness would hide is never silent.
 pub fn backends() -> Vec<ccl::backend::BackendKind> {
     use ccl::backend::BackendKind;
     let mut out = vec![BackendKind::Flex, BackendKind::Ndarray];
-    let required = std::env::var("CI").is_ok() || std::env::var("CCL_REQUIRE_WGPU").is_ok();
+    let skip = std::env::var_os(SKIP_WGPU).is_some();
     match BackendKind::Wgpu.device() {
-        Ok(_) => out.push(BackendKind::Wgpu),
-        Err(e) if required => panic!("wgpu is required here but unavailable: {e}"),
-        Err(e) => eprintln!("skipping wgpu: {e}"),
+        Ok(_) if !skip => out.push(BackendKind::Wgpu),
+        Ok(_) => {}
+        Err(e) if !skip => panic!(
+            "wgpu is unavailable here ({e}); install a Vulkan driver (e.g. apt-get install \
+             mesa-vulkan-drivers) or set {SKIP_WGPU}=1 to compare flex and ndarray alone"
+        ),
+        Err(_) => {}
     }
     out
 }

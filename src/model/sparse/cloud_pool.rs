@@ -1,16 +1,13 @@
 //! Per-cloud pooling of a sparse tensor's rows as flex operations, forward and backward:
 //! generalised-mean pooling (MinkLoc3D) and the maximum (LoGG3D-Net).
 //!
-//! GeM is (mean of max(x, ε)^p)^(1/p) per cloud with a learnable p. Burn composes it from a
-//! clamp, a logarithm, a product, an exponential and an index-add into the clouds, then a
-//! division, a logarithm and an exponential; on flex that was a quarter of minkloc3d-small's
-//! inference (`ccl bench --profile`). Here its forward is one pass that sums each cloud's
-//! powers (clouds in parallel), and its backward two: each cloud's sums again, then every
-//! row's gradient (rows in parallel); the powers take vectorised logarithms and exponentials
-//! ([`row_powers`]). The maximum was composed by padding every cloud's rows
-//! into a dense block (a copy and a gather of all rows, then the reduction); here it is one
-//! pass over each cloud's rows, and its backward one pass that finds each maximum's row again
-//! and one that writes the rows' gradients. Other backends and dtypes take the compositions
+//! GeM is (mean of max(x, ε)^p)^(1/p) per cloud with a learnable p; Burn composes it from
+//! eight element-wise passes and an index-add. Here its forward is one pass that sums each
+//! cloud's powers (clouds in parallel), its backward two (each cloud's sums again, then every
+//! row's gradient), the powers by vectorised logarithms and exponentials ([`row_powers`]).
+//! The maximum, composed by padding every cloud's rows into a dense block, is one pass over
+//! each cloud's rows here, and its backward one pass that finds each maximum's row and one
+//! that writes the gradients. Other backends and dtypes take the compositions
 //! ([`super::pool`]); both give the same numbers (tests there).
 
 use crate::model::flex_op::{contiguous, dims, owned, values};

@@ -1,21 +1,17 @@
 //! The sparse convolution as one flex operation, forward and backward.
 //!
 //! Composed from Burn's ops ([`super::conv`]), a convolution gathers every pair's input row
-//! into one large tensor, multiplies, and index-adds the products into a copy of the output,
-//! once per bucket of offsets; its backward allocates and sums a gradient the size of the
-//! whole gather per bucket. Allocating, zeroing and copying those buffers took about a third
-//! of a MinkLoc3D training step. Here the pairs of one offset are cut into blocks that stay in
-//! cache: each block gathers its rows, multiplies them by the offset's weight matrix and adds
-//! the products straight into the output rows. The output rows are cut into parts
-//! ([`super::row_parts`]), and one task per part runs every offset for its own rows, so tasks
-//! write disjoint rows without locks and each row sums its offsets in offset order. The
-//! backward runs the same loop with the roles of input and output swapped (input gradient)
-//! and sums gathered-input × gathered-gradient products per offset (weight gradient). The
-//! centre offset of a stride-1 map pairs every row with itself: its products are plain
-//! matmuls of the whole buffers, with no gather or scatter (at stride 1 it holds most of the
-//! pairs of a LiDAR scan's voxels, which have few occupied neighbours). Other
-//! backends and dtypes take the composition; both give the same numbers (tests below and the
-//! dense-convolution oracle in `tests/sparse.rs`).
+//! into one large tensor, multiplies, and index-adds the products into a copy of the output;
+//! its backward allocates a gradient the size of the whole gather. Here the pairs of one
+//! offset are cut into blocks that stay in cache: each block gathers its rows, multiplies them
+//! by the offset's weights and adds the products straight into the output rows. The output
+//! rows are cut into parts ([`super::row_parts`]) and one task per part runs every offset for
+//! its own rows, so tasks write disjoint rows without locks and each row sums its offsets in
+//! offset order. The backward runs the same loop with input and output swapped (input
+//! gradient) and sums gathered products per offset (weight gradient). The centre offset of a
+//! stride-1 map pairs every row with itself: its products are plain matmuls, with no gather or
+//! scatter. Other backends and dtypes take the composition; both give the same numbers (tests
+//! below and the dense-convolution oracle in `tests/sparse.rs`).
 
 use super::kernel_map::Pairs;
 use crate::model::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};

@@ -1,13 +1,11 @@
 //! A kernel map's pairs grouped by the part of the destination rows they write.
 //!
-//! The fused convolution adds every offset's products into the output rows (forward) or the
-//! input rows (the features' gradient). Within one offset no row repeats, so an offset's blocks
-//! can run in parallel; two offsets share rows, though, so run offset by offset a 3³
-//! convolution was 26 parallel loops, each ending in a wait for its slowest block. Here the
-//! destination rows are cut into parts and each offset's pairs grouped by part, so that one
-//! parallel loop over the parts runs every offset for its own rows: parts write disjoint rows,
-//! each row still takes its offsets' products in offset order (the same sums as offset by
-//! offset), and a part's rows stay in cache from one offset to the next.
+//! Within one offset no destination row repeats, but two offsets share rows, so run offset by
+//! offset a 3³ convolution would be 26 parallel loops, each ending in a wait for its slowest
+//! block. Here the destination rows are cut into parts and each offset's pairs grouped by
+//! part, so that one parallel loop over the parts runs every offset for its own rows: parts
+//! write disjoint rows, each row still takes its offsets' products in offset order (the same
+//! sums as offset by offset), and a part's rows stay in cache from one offset to the next.
 
 use rayon::prelude::*;
 
