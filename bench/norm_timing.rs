@@ -27,7 +27,7 @@ fn time<const D: usize>(shape: [usize; D], train: bool) -> (f64, f64) {
         let kept = train.then(|| x.clone().require_grad());
         let input = kept.clone().unwrap_or(x);
         let start = Instant::now();
-        let y = ccl::model::norm::batch_norm(&bn, input, true);
+        let y = ccl::ops::norm::batch_norm(&bn, input, true);
         let f = start.elapsed().as_secs_f64();
         let start = Instant::now();
         if let Some(x) = kept {

@@ -7,8 +7,8 @@
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use ccl::backend::BackendKind;
-use ccl::model::sparse::kernel_map::MapKind;
-use ccl::model::sparse::{quantize, sparse_conv, sparse_conv_transpose, SparseTensor};
+use ccl::ops::sparse::kernel_map::MapKind;
+use ccl::ops::sparse::{quantize, sparse_conv, sparse_conv_transpose, SparseTensor};
 use ccl::sim::rng::stream;
 use std::time::Instant;
 

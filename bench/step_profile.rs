@@ -7,10 +7,10 @@
 
 use burn::tensor::{Device, Distribution, Tensor};
 use ccl::backend::BackendKind;
-use ccl::model::flex_op::set_fused;
 use ccl::model::netvlad::NetVlad;
 use ccl::model::pointnet::{SharedMlp, TNet};
 use ccl::model::pointnetvlad::PointNetVladConfig;
+use ccl::ops::flex_op::set_fused;
 use std::time::Instant;
 
 #[global_allocator]

@@ -17,7 +17,7 @@ use crate::learn::learner::{init_backbone, ContinualLearner};
 use crate::learn::strategy::{method, Memory, Strategy};
 use crate::model::backbone;
 use crate::model::encoder::Encoder;
-use crate::model::sparse::quantize;
+use crate::ops::sparse::quantize;
 use crate::profile::{self, Profile};
 use crate::sim::rng::stream;
 use burn::module::Module;
@@ -200,7 +200,7 @@ pub fn bench(
             / median_batch,
         new_clouds_per_s: log.current_clouds as f64 / log.seconds,
         peak_rss_mb: peak_rss_mb(),
-        fused: crate::model::flex_op::fused(),
+        fused: crate::ops::flex_op::fused(),
         profile: profiled.then_some(measured),
     })
 }

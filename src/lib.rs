@@ -19,6 +19,7 @@ pub mod inspect;
 pub mod learn;
 pub mod localize;
 pub mod model;
+pub mod ops;
 pub mod plot;
 pub mod profile;
 pub mod ros;

@@ -9,11 +9,11 @@ use burn::tensor::module::{conv3d, conv_transpose3d};
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use ccl::backend::BackendKind;
-use ccl::model::sparse::kernel_map::offsets;
-use ccl::model::sparse::{
+use ccl::model::{backbone, checkpoint};
+use ccl::ops::sparse::kernel_map::offsets;
+use ccl::ops::sparse::{
     from_coords, quantize, sparse_conv, sparse_conv_transpose, Coord, Gem, SparseTensor,
 };
-use ccl::model::{backbone, checkpoint};
 use common::{backends, matrix, vector_case};
 use rand::{Rng, SeedableRng};
 

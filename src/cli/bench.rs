@@ -33,7 +33,7 @@ pub struct Args {
 
 impl Args {
     pub fn run(self) -> anyhow::Result<()> {
-        crate::model::flex_op::set_fused(!self.unfused);
+        crate::ops::flex_op::set_fused(!self.unfused);
         let r = crate::bench::bench(
             &self.backbone,
             self.backend.kind()?,

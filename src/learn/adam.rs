@@ -6,7 +6,7 @@
 //! order, so both give the same numbers (test below). Its state is Burn's `AdamState`; other
 //! backends, and AMSGrad, take Burn's Adam itself.
 
-use crate::model::flex_op::{self, contiguous, values};
+use crate::ops::flex_op::{self, contiguous, values};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex};
@@ -185,7 +185,7 @@ impl<B: AdamOps, C: burn::backend::autodiff::checkpoint::strategy::CheckpointStr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{random, vector};
+    use crate::ops::flex_op::test_tensors::{random, vector};
     use burn::module::Param;
     use burn::nn::{Linear, LinearConfig};
     use burn::optim::GradientsParams;

@@ -1,7 +1,7 @@
 //! The projection head of contrastive training: Linear(256→256, no bias) → BatchNorm → ReLU →
 //! Linear(256→128). Used only in training; evaluation uses the backbone's descriptor.
 
-use super::norm::batch_norm;
+use crate::ops::norm::batch_norm;
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};

@@ -7,8 +7,8 @@
 //! stem (two 3³ convs) → four down stages [2³ stride-2 conv → two residual blocks] →
 //! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
 
-use super::sparse::block::{norm, ResidualBlock};
-use super::sparse::{
+use super::basic_block::{norm, ResidualBlock};
+use crate::ops::sparse::{
     linear_rows, max_per_cloud, voxelize_prompted, SparseConv3d, SparseConvTranspose3d,
     SparseTensor,
 };

@@ -5,8 +5,8 @@
 //! BasicBlock] (widths 32, 64, 64; strides 2, 4, 8) → 1×1 conv to 256 at stride 8 →
 //! 2³ transposed conv to stride 4 + 1×1 conv of the stride-4 features → GeM → 256-d.
 
-use super::sparse::block::{norm, ResidualBlock};
-use super::sparse::{voxelize_prompted, Gem, SparseConv3d, SparseConvTranspose3d};
+use super::basic_block::{norm, ResidualBlock};
+use crate::ops::sparse::{voxelize_prompted, Gem, SparseConv3d, SparseConvTranspose3d};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};

@@ -5,26 +5,17 @@
 //! `forward(&self, clouds: Tensor<3>) -> Tensor<2>`, one variant in [`backbones!`] and one row
 //! in [`REGISTRY`]. Everything else (training, experiments, bench, summary) finds it by name.
 
-pub mod attention;
-pub mod channel_softmax;
+pub mod basic_block;
 pub mod checkpoint;
-pub mod conv_norm;
-pub mod conv_norm_max;
 pub mod encoder;
-pub mod flex_op;
 pub mod head;
 pub mod logg3d;
 pub mod minkloc3d;
 pub mod netvlad;
-pub mod norm;
-pub mod point_max;
 pub mod pointnet;
 pub mod pointnetvlad;
-pub mod pointwise;
 pub mod prompt;
-pub mod sparse;
 pub mod summary;
-pub mod weighted_sum;
 
 use crate::error::{Error, Result};
 use burn::module::Module;

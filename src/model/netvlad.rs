@@ -2,10 +2,10 @@
 //! "NetVLADLoupe"): soft-assign each local feature to K clusters, sum the residuals to the
 //! cluster centres, normalise, project to the output size and gate.
 
-use super::channel_softmax::channel_softmax;
-use super::conv_norm::pointwise_norm;
-use super::norm::batch_norm;
-use super::weighted_sum::weighted_sums;
+use crate::ops::channel_softmax::channel_softmax;
+use crate::ops::conv_norm::pointwise_norm;
+use crate::ops::norm::batch_norm;
+use crate::ops::weighted_sum::weighted_sums;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer};
 use burn::tensor::activation::sigmoid;

@@ -5,8 +5,8 @@
 //! max-pooling over the points reduces the contiguous last axis — over the middle axis it was
 //! an order of magnitude slower on the CPU backends.
 
-use super::conv_norm::{pointwise_norm, pointwise_norm_max};
-use super::norm::batch_norm;
+use crate::ops::conv_norm::{pointwise_norm, pointwise_norm_max};
+use crate::ops::norm::batch_norm;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};

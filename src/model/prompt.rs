@@ -9,7 +9,7 @@
 //! [x ‖ message] added residually; a shared per-point FFN 8→64→8 (ReLU, dropout 0.5) with a
 //! residual; per point Linear 8→64 → ReLU → Linear 64→width. About 6.6 k parameters.
 
-use super::attention::attention;
+use crate::ops::attention::attention;
 use burn::module::{Module, Param};
 use burn::nn::attention::{MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{
@@ -177,7 +177,7 @@ mod tests {
     /// through the fused core on flex.
     #[test]
     fn attend_equals_multi_head_attention() {
-        use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, vector};
+        use crate::ops::flex_op::test_tensors::{assert_fused_equals_composed, vector};
         use burn::nn::attention::MhaInput;
         let device = Device::flex().autodiff();
         device.seed(3);

@@ -173,7 +173,7 @@ impl<B: WeightedSumOps, C: CheckpointStrategy> WeightedSumOps for Autodiff<B, C>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{
+    use crate::ops::flex_op::test_tensors::{
         assert_all_fused_equal, assert_fused_equals_composed, random, vector,
     };
     use burn::tensor::Device;

@@ -307,7 +307,7 @@ impl KernelMap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::sparse::tensor::{key, Coord};
+    use crate::ops::sparse::tensor::{key, Coord};
     use rand::{Rng, SeedableRng};
     use std::collections::{HashMap, HashSet};
 

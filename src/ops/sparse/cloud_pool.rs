@@ -10,7 +10,7 @@
 //! that writes the gradients. Other backends and dtypes take the compositions
 //! ([`super::pool`]); both give the same numbers (tests there).
 
-use crate::model::flex_op::{contiguous, dims, owned, values};
+use crate::ops::flex_op::{contiguous, dims, owned, values};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;

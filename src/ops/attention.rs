@@ -1,6 +1,6 @@
 //! Scaled dot-product attention, softmax(q kᵀ / √d) v per batch item and head, as one flex
 //! operation, forward and backward: the core of LifelongPR's prompt module
-//! ([`super::prompt`]), where every point of a cloud attends to 64 query tokens in 4 heads
+//! ([`crate::model::prompt`]), where every point of a cloud attends to 64 query tokens in 4 heads
 //! of 2 channels.
 //!
 //! Composed from Burn's ops it writes and reads the [B, heads, N, 64] scores four times per
@@ -315,7 +315,7 @@ impl<B: AttentionOps, C: CheckpointStrategy> AttentionOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
 
     /// The output and the gradients of q, k and v of Σ attention(q, k, v) · r.

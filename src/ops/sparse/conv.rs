@@ -179,7 +179,7 @@ impl SparseConvTranspose3d {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::nn::LinearConfig;
 
     /// Rows for several of the fused product's blocks, and a last block shorter than the rest.

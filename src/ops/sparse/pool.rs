@@ -4,7 +4,7 @@
 
 use super::cloud_pool::{cloud_max, gem, CloudRows};
 use super::tensor::SparseTensor;
-use crate::model::flex_op;
+use crate::ops::flex_op;
 use crate::profile;
 use burn::module::{Module, Param};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
@@ -151,8 +151,8 @@ impl Gem {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
-    use crate::model::sparse::from_coords;
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::sparse::from_coords;
 
     /// Output and gradients (of x, then of any `params`) of Σ pool(x) · r for x [348, 33]
     /// over three clouds of 7, 40 and 301 rows whose rows interleave.

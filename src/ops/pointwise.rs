@@ -328,7 +328,7 @@ impl<B: PointwiseOps, C: CheckpointStrategy> PointwiseOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
 
     #[test]

@@ -93,7 +93,7 @@ fn folded((weight, bias): (Tensor<2>, Tensor<1>), bn: &BatchNorm) -> (Tensor<2>,
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use crate::ops::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
     use burn::module::{Param, RunningState};
     use burn::nn::BatchNormConfig;
     use burn::tensor::Device;

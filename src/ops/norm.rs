@@ -835,7 +835,7 @@ impl<B: NormOps, C: CheckpointStrategy> NormOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
+    use crate::ops::flex_op::test_tensors::{assert_fused_equals_composed, random, vector};
     use burn::module::{Module, Param};
     use burn::nn::BatchNormConfig;
     use burn::tensor::Device;

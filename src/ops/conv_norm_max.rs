@@ -537,10 +537,10 @@ impl<B: ConvNormMaxOps, C: CheckpointStrategy> ConvNormMaxOps for Autodiff<B, C>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
-    use crate::model::norm::batch_norm;
-    use crate::model::point_max::max_over_points;
-    use crate::model::pointwise::pointwise;
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::norm::batch_norm;
+    use crate::ops::point_max::max_over_points;
+    use crate::ops::pointwise::pointwise;
     use burn::module::Param;
     use burn::nn::BatchNormConfig;
     use burn::tensor::{Device, TensorData};

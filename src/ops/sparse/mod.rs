@@ -1,7 +1,6 @@
 //! Sparse voxel convolution written with Burn's tensor ops, so it runs (and differentiates) on
 //! every backend: coordinates and kernel maps on the CPU, features on the device.
 
-pub mod block;
 pub mod cloud_pool;
 pub mod conv;
 pub mod fused;

@@ -139,7 +139,7 @@ impl<B: ChannelSoftmaxOps, C: CheckpointStrategy> ChannelSoftmaxOps for Autodiff
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
 
     /// Output and the gradient of x of Σ softmax(s · x) · r.

@@ -158,7 +158,7 @@ impl<B: PointMaxOps, C: CheckpointStrategy> PointMaxOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
 
     fn run([b, c, n]: [usize; 3], fuse: bool) -> Vec<Vec<f32>> {

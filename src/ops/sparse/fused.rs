@@ -14,7 +14,7 @@
 //! below and the dense-convolution oracle in `tests/sparse.rs`).
 
 use super::kernel_map::Pairs;
-use crate::model::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
+use crate::ops::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -332,10 +332,10 @@ impl<B: SparseConvOps, C: CheckpointStrategy> SparseConvOps for Autodiff<B, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
-    use crate::model::sparse::conv::composed;
-    use crate::model::sparse::kernel_map::MapKind;
-    use crate::model::sparse::{from_coords, Coord};
+    use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
+    use crate::ops::sparse::conv::composed;
+    use crate::ops::sparse::kernel_map::MapKind;
+    use crate::ops::sparse::{from_coords, Coord};
     use burn::tensor::Device;
     use rand::{Rng, SeedableRng};
 

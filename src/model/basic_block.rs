@@ -1,9 +1,9 @@
 //! The residual block both sparse backbones are built from (MinkLoc3D's BasicBlock, the
 //! residual block of LoGG3D-Net's U-Net), and BatchNorm over a sparse tensor's rows.
 
-use super::conv::SparseConv3d;
-use super::tensor::SparseTensor;
-use crate::model::norm::batch_norm;
+use crate::ops::norm::batch_norm;
+use crate::ops::sparse::conv::SparseConv3d;
+use crate::ops::sparse::tensor::SparseTensor;
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::activation::relu;

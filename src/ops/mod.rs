@@ -1,0 +1,16 @@
+//! The operations the networks are built from, where Burn's compositions cost too much: each
+//! file is one operation, its forward and backward as a flex backend extension, and the test
+//! that holds it to Burn's composition, which every other backend runs. `sparse/` is the sparse
+//! voxel convolution (coordinates, kernel maps, convolutions, per-cloud pooling) the sparse
+//! backbones use.
+
+pub mod attention;
+pub mod channel_softmax;
+pub mod conv_norm;
+pub mod conv_norm_max;
+pub mod flex_op;
+pub mod norm;
+pub mod point_max;
+pub mod pointwise;
+pub mod sparse;
+pub mod weighted_sum;
