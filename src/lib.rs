@@ -22,7 +22,9 @@ pub mod model;
 pub mod ops;
 pub mod plot;
 pub mod profile;
+pub mod rng;
 pub mod ros;
 pub mod sim;
+pub mod stats;
 
 pub use error::{Error, Result};

@@ -760,13 +760,13 @@ fn concurrent_shards_fill_one_folder_as_one_run_does() {
     let mut single = options(tmp.path(), "single");
     single.protocol = Some(protocol.clone());
     let (single, cells) = run(&smoke_experiment(), &single).unwrap();
-    let read = |dir: &Path| -> Vec<ccl::experiment::report::CellResult> {
+    let read = |dir: &Path| -> Vec<ccl::experiment::cell::CellResult> {
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap())
                 .unwrap();
         serde_json::from_value(json["cells"].clone()).unwrap()
     };
-    let untimed = |mut cells: Vec<ccl::experiment::report::CellResult>| {
+    let untimed = |mut cells: Vec<ccl::experiment::cell::CellResult>| {
         cells.iter_mut().for_each(|c| c.train_seconds = 0.0);
         cells
     };

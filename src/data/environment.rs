@@ -5,14 +5,15 @@
 //! environments are preprocessed from raw scans on first load and cached, so later loads only
 //! read the cache.
 
+pub use super::matches::Session;
+use super::matches::{revisits, scorable_pairs};
 use super::mulran;
 use super::pnv::{self, Split};
 use super::preprocess::{prepare_scan, Cloud, ScanPreprocessing};
 use super::protocol::{EnvironmentSpec, Format, Protocol};
 use crate::error::{Error, Result};
-use crate::eval::recall::{revisits, scorable_pairs};
 use crate::fsutil::write_atomic_with;
-use crate::sim::rng::{label, mix, stream};
+use crate::rng::{label, mix, stream};
 use rayon::prelude::*;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -48,16 +49,6 @@ impl ScanSet {
     pub fn positions(&self) -> Vec<[f64; 2]> {
         self.scans.iter().map(|s| s.position).collect()
     }
-}
-
-/// One run of a multi-session test set.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Session {
-    pub run: usize,
-    /// Runs are only paired with runs of the same group (in-house districts).
-    pub group: String,
-    pub database: Vec<usize>,
-    pub queries: Vec<usize>,
 }
 
 /// How a test set is scored (REFERENCE §2).

@@ -2,6 +2,7 @@
 //! sets. Real downloads and the synthetic benchmark go through the same code.
 
 pub mod environment;
+pub mod matches;
 pub mod mulran;
 pub mod pnv;
 pub mod preprocess;

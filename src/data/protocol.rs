@@ -54,9 +54,9 @@ pub struct BenchmarkId {
     pub preset: String,
     pub seed: u64,
     pub points: usize,
-    /// Realism mechanisms that were switched off.
+    /// The generator's realism mechanisms that were switched off, by name.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub without: Vec<crate::sim::realism::Mechanism>,
+    pub without: Vec<String>,
 }
 
 impl std::fmt::Display for BenchmarkId {
@@ -67,8 +67,7 @@ impl std::fmt::Display for BenchmarkId {
             self.generator, self.version, self.preset, self.seed, self.points
         )?;
         if !self.without.is_empty() {
-            let names: Vec<&str> = self.without.iter().map(|m| m.name()).collect();
-            write!(f, ", without {}", names.join(", "))?;
+            write!(f, ", without {}", self.without.join(", "))?;
         }
         write!(f, ")")
     }

@@ -1,8 +1,7 @@
 //! Scoring a whole protocol with one descriptor: every environment's test set, under its own
 //! evaluation protocol.
 
-use super::knn::Descriptors;
-use super::recall::{evaluate, EnvironmentRecall};
+use super::recall::{evaluate, EnvironmentRecall, Evaluation};
 use super::scancontext::{ScanContextConfig, ScanContexts};
 use crate::data::environment::Environment;
 
@@ -11,12 +10,6 @@ use crate::data::environment::Environment;
 pub enum DescriptorKind {
     /// Scan Context, 20 rings × 60 sectors, ring-key candidates re-ranked by column shift.
     Scancontext,
-}
-
-/// Recall per environment, and the descriptors that produced it (one matrix per environment).
-pub struct Evaluation {
-    pub recalls: Vec<EnvironmentRecall>,
-    pub descriptors: Vec<Descriptors>,
 }
 
 pub fn evaluate_environments(envs: &[Environment], kind: DescriptorKind) -> Evaluation {

@@ -160,7 +160,7 @@ mod tests {
     fn matches_brute_force() {
         let mut state = 12345u64;
         let mut next = || {
-            state = crate::sim::rng::mix(state);
+            state = crate::rng::mix(state);
             (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
         };
         let dim = 7;

@@ -1,11 +1,10 @@
 //! Descriptors of a learned backbone, for evaluation.
 
-use super::benchmark::Evaluation;
 use super::knn::{Descriptors, Euclidean};
-use super::recall::evaluate;
+use super::recall::{evaluate, Evaluation};
 use crate::data::environment::{Environment, HeldOut};
 use crate::data::preprocess::Cloud;
-use crate::learn::input::{eval_subsample, to_tensor};
+use crate::model::input::{eval_subsample, to_tensor};
 use crate::model::{Descriptor, DESCRIPTOR_DIM};
 use burn::tensor::Device;
 
@@ -77,37 +76,5 @@ pub fn evaluate_held_out(
     Evaluation {
         recalls,
         descriptors,
-    }
-}
-
-/// The memory policies' view of training clouds: a trained backbone in evaluation mode, with
-/// LifelongPR's augmentation (the training one) for the augmented copies, seeded.
-pub struct ModelEmbedder<'a> {
-    pub model: &'a dyn Descriptor,
-    pub envs: &'a [Environment],
-    pub points: usize,
-    pub batch: usize,
-    pub device: &'a Device,
-    pub rng: rand_chacha::ChaCha8Rng,
-}
-
-impl crate::learn::memory::Embed for ModelEmbedder<'_> {
-    fn embed(&mut self, environment: usize, scans: &[usize], augmented: bool) -> Descriptors {
-        let training = &self.envs[environment].training;
-        let clouds: Vec<Cloud> = scans
-            .iter()
-            .map(|&s| {
-                let mut c = training.clouds[s].clone();
-                if augmented {
-                    crate::learn::augment::augment_cloud(&mut c, &mut self.rng);
-                }
-                c
-            })
-            .collect();
-        describe(self.model, &clouds, self.points, self.batch, self.device)
-    }
-
-    fn positions(&self, environment: usize) -> Vec<[f64; 2]> {
-        self.envs[environment].training.positions()
     }
 }

@@ -5,8 +5,8 @@
 //! lacks is the environment's look or tolerance to a shifted cut.
 
 use super::knn::Matcher;
-use super::recall::{pair_offsets, revisit_offsets};
 use crate::data::environment::{EvalProtocol, ScanSet};
+use crate::data::matches::{pair_offsets, revisit_offsets};
 use crate::data::spatial::distance;
 use serde::{Deserialize, Serialize};
 

@@ -8,7 +8,6 @@
 //! - **after the next step**, and that network with BatchNorm re-estimated on the environment
 //!   again: how much of what one more step costs is running statistics, not weights.
 
-use super::report::{mean_pm, CellResult};
 use crate::data::environment::{Environment, HeldOut};
 use crate::error::{Error, IoContext, Result};
 use crate::eval::knn::Euclidean;
@@ -23,7 +22,6 @@ use crate::model::{BackboneEntry, Descriptor};
 use burn::module::Module;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
-use std::fmt::Write;
 use std::path::Path;
 
 /// One environment of one cell.
@@ -140,106 +138,4 @@ pub fn load(cell: &Path) -> Result<Option<Vec<CalibrationRow>>> {
     serde_json::from_str(&text)
         .map(Some)
         .map_err(|e| Error::format(&path, e.to_string()))
-}
-
-/// The calibration tables of `cells` (those of `backbone` that carry rows), mean ± std over
-/// seeds, and what they say against the benchmark's targets.
-pub fn table(cells: &[CellResult], variant: &str, backbone: &str) -> Option<String> {
-    let group: Vec<&CellResult> = cells
-        .iter()
-        .filter(|c| c.variant == variant && c.backbone == backbone && !c.calibration.is_empty())
-        .collect();
-    let first = group.first()?;
-    let mut s = format!(
-        "## Calibration, {variant} / {backbone} ({} seeds, validation split)\n\n\
-         | environment | frozen | trained | trained − frozen | near / far (trained) | near / far (frozen) | after the next step | loss | BatchNorm re-estimated | loss from statistics |\n\
-         |---|---|---|---|---|---|---|---|---|---|\n",
-        group.len()
-    );
-    let n = first.calibration.len();
-    let of = |k: usize, f: &dyn Fn(&CalibrationRow) -> Option<f64>| -> Vec<f64> {
-        group
-            .iter()
-            .filter_map(|c| c.calibration.get(k).and_then(f))
-            .collect()
-    };
-    let show = |v: Vec<f64>| {
-        if v.is_empty() {
-            "–".to_string()
-        } else {
-            mean_pm(&v)
-        }
-    };
-    let split = |v: Vec<f64>, w: Vec<f64>| format!("{} / {}", show(v), show(w));
-    let (mut gains, mut trained, mut frozen, mut losses, mut explained) =
-        (vec![], vec![], vec![], vec![], vec![]);
-    for k in 0..n {
-        let name = &first.calibration[k].environment;
-        let gain = of(k, &|r| Some(r.trained - r.frozen));
-        let loss = of(k, &|r| r.after_next.map(|a| r.trained - a));
-        // The share of the loss the re-estimated statistics win back, per seed.
-        let share = of(k, &|r| match (r.after_next, r.reestimated) {
-            (Some(a), Some(b)) if r.trained - a > 1.0 => Some(100.0 * (b - a) / (r.trained - a)),
-            _ => None,
-        });
-        let _ = writeln!(
-            s,
-            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            show(of(k, &|r| Some(r.frozen))),
-            show(of(k, &|r| Some(r.trained))),
-            show(gain.clone()),
-            split(
-                of(k, &|r| r.trained_split.near()),
-                of(k, &|r| r.trained_split.far())
-            ),
-            split(
-                of(k, &|r| r.frozen_split.near()),
-                of(k, &|r| r.frozen_split.far())
-            ),
-            show(of(k, &|r| r.after_next)),
-            show(loss.clone()),
-            show(of(k, &|r| r.reestimated)),
-            if share.is_empty() {
-                "–".into()
-            } else {
-                format!("{} %", mean_pm(&share))
-            },
-        );
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        gains.push(mean(&gain));
-        trained.push(mean(&of(k, &|r| Some(r.trained))));
-        frozen.push(mean(&of(k, &|r| Some(r.frozen))));
-        if !loss.is_empty() {
-            losses.push(mean(&loss));
-        }
-        if !share.is_empty() {
-            explained.push(mean(&share));
-        }
-    }
-    let doubled = trained
-        .iter()
-        .zip(&frozen)
-        .filter(|(t, f)| **t >= 2.0 * **f)
-        .count();
-    let above_60 = trained.iter().filter(|&&t| t >= 60.0).count();
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let _ = write!(
-        s,
-        "\nLearnable: trained ≥ 2 × frozen on {doubled} of {n} environments, {:+.1} R@1 over frozen on average, ≥ 60 on {above_60}. \
-         Forgetting: one more step costs {:.1} R@1 on average",
-        mean(&gains),
-        mean(&losses),
-    );
-    if !explained.is_empty() {
-        let _ = write!(
-            s,
-            ", of which re-estimating BatchNorm on the old environment wins back {:.0} %",
-            mean(&explained)
-        );
-    }
-    let _ = writeln!(
-        s,
-        ". Near / far: R@1 of the queries under / over {SPLIT_M} m from their match, pooled over pairs."
-    );
-    Some(s)
 }

@@ -9,8 +9,9 @@
 //! - `figures/memory-<backbone>`: the memory's pairs per environment after each step;
 //! - `figures/tsne-<backbone>`: descriptors of the first two environments after steps 1 and 2.
 
+use super::cell::CellResult;
 use super::config::Experiment;
-use super::report::{mean_pm, mean_std, write_reports, CellResult, RESULTS_FORMAT};
+use super::report::{write_reports, RESULTS_FORMAT};
 use super::transfer::TransferMatrix;
 use crate::data::environment::{load_all, LoadParts};
 use crate::data::protocol::Protocol;
@@ -21,6 +22,9 @@ use crate::fsutil::write_atomic;
 use crate::model::{backbone, checkpoint};
 use crate::plot::charts::{self, Bars, Heatmap, Lines, Scatter, Series};
 use crate::plot::tsne::{tsne, TsneOptions};
+use crate::plot::Figure;
+use crate::stats::mean_pm;
+use crate::stats::mean_std;
 use burn::tensor::Device;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -117,7 +121,7 @@ fn transfer_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<cr
         })
         .collect();
     (!panels.is_empty()).then(|| {
-        charts::heatmaps(
+        Figure::new(charts::heatmaps(
             &format!(
                 "{}: Recall@1 (%) of models trained on one environment, {b}",
                 exp.name
@@ -125,7 +129,7 @@ fn transfer_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<cr
             ["trained on", "tested on"],
             panels,
             4,
-        )
+        ))
     })
 }
 
@@ -149,12 +153,12 @@ fn heatmap_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<cra
         })
         .collect();
     (!panels.is_empty()).then(|| {
-        charts::heatmaps(
+        Figure::new(charts::heatmaps(
             &format!("{}: Recall@1 (%) after each step, {b}", exp.name),
             ["after training on", "tested on"],
             panels,
             4,
-        )
+        ))
     })
 }
 
@@ -192,7 +196,7 @@ fn curves_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crat
     if first_env.is_empty() {
         return None;
     }
-    Some(charts::lines(
+    Some(Figure::new(charts::lines(
         &format!(
             "{}: over the steps, {b} (mean ± std over {} seeds)",
             exp.name,
@@ -213,7 +217,7 @@ fn curves_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crat
                 series: forgot,
             },
         ],
-    ))
+    )))
 }
 
 fn memory_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crate::plot::Figure> {
@@ -242,14 +246,14 @@ fn memory_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crat
         })
         .collect();
     (!panels.is_empty()).then(|| {
-        charts::bars(
+        Figure::new(charts::bars(
             &format!(
                 "{}: memory pairs per environment after each step, {b}",
                 exp.name
             ),
             ["after training on", "pairs in memory"],
             panels,
-        )
+        ))
     })
 }
 
@@ -332,7 +336,7 @@ fn tsne_figure(
             classes: classes.clone(),
         });
     }
-    Ok(Some(charts::scatters(
+    Ok(Some(Figure::new(charts::scatters(
         &format!(
             "{}: t-SNE of {} and {} test descriptors, {b}",
             exp.name,
@@ -342,7 +346,7 @@ fn tsne_figure(
         panels,
         &names,
         4,
-    )))
+    ))))
 }
 
 /// The step-1 row of every (variant, backbone): how a model trained on the first environment

@@ -2,6 +2,7 @@
 //! that executes them resumably, and the reports they write.
 
 pub mod calibration;
+pub mod cell;
 pub mod config;
 pub mod figures;
 pub mod reference;

@@ -1,9 +1,10 @@
 //! A run beside the committed reference results of its experiment: after `ccl run`, the user
 //! sees their mR@1 and F next to the ones in `results/`, on the same rows.
 
+use super::cell::CellResult;
 use super::figures::read_results;
-use super::report::{mean_pm, CellResult};
 use crate::error::Result;
+use crate::stats::mean_pm;
 use std::path::Path;
 
 /// The summary rows of the run in `dir` beside those of `reference`, as a Markdown table;

@@ -2,82 +2,18 @@
 //! mean ± std over seeds) and a recall-matrix CSV per cell. Every file is written atomically
 //! after each finished cell, so a killed run never leaves a half table.
 
+use super::calibration::CalibrationRow;
+use super::cell::CellResult;
 use super::config::{recipe_label, Experiment, Recipe};
 use crate::error::Result;
-use crate::eval::metrics::{Scores, JOINT};
+use crate::eval::near_far::SPLIT_M;
 use crate::fsutil::write_atomic;
-use serde::{Deserialize, Serialize};
+use crate::stats::{mean_pm, mean_std};
+use std::fmt::Write;
 use std::path::Path;
 
 /// Version of `results.json`; `ccl report` refuses other versions.
 pub const RESULTS_FORMAT: u64 = 2;
-
-/// One (variant, backbone, seed) run through the protocol.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CellResult {
-    pub variant: String,
-    pub backbone: String,
-    pub seed: u64,
-    /// In a transfer matrix: the one environment the cell trained on ("none": untrained).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub trained_on: Option<String>,
-    pub environments: Vec<String>,
-    /// What each training step learnt: an environment, or "joint" for joint training.
-    pub steps: Vec<String>,
-    /// R[i][j]: Recall@1 (%) on test set j after training step i.
-    pub recall_matrix: Vec<Vec<f64>>,
-    pub recall_at_1_percent: Vec<Vec<Option<f64>>>,
-    pub mean_recall_at_1: f64,
-    /// mIR@1: the mean over the steps of the recall on the environments learnt so far.
-    #[serde(default)]
-    pub mir_at_1: f64,
-    /// Textbook forgetting (Chaudhry et al.).
-    pub forgetting: f64,
-    /// Forgetting as the published tables compute it (InCloud's tracker).
-    #[serde(default)]
-    pub forgetting_tracker: f64,
-    /// Memory pairs per environment after each step (empty rows without memory).
-    pub memory: Vec<Vec<usize>>,
-    pub train_seconds: f64,
-    /// A calibration experiment's rows, one per environment ([`super::calibration`]).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub calibration: Vec<super::calibration::CalibrationRow>,
-}
-
-/// Mean and sample standard deviation.
-pub fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n.max(1.0);
-    let var = if v.len() > 1 {
-        v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
-    } else {
-        0.0
-    };
-    (mean, var.sqrt())
-}
-
-/// The median: the middle value, or the mean of the middle two for an even count; `None`
-/// for no values.
-pub fn median(values: &[f64]) -> Option<f64> {
-    let mut sorted = values.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let n = sorted.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(sorted[n / 2]),
-        _ => Some((sorted[n / 2 - 1] + sorted[n / 2]) / 2.0),
-    }
-}
-
-/// "mean ± std" over seeds, or the one value where there is one seed (no spread to show).
-pub fn mean_pm(v: &[f64]) -> String {
-    let (m, sd) = mean_std(v);
-    if v.len() > 1 {
-        format!("{m:.1} ± {sd:.1}")
-    } else {
-        format!("{m:.1}")
-    }
-}
 
 fn matrix_csv(c: &CellResult) -> String {
     let mut s = format!("after_step,{}\n", c.environments.join(","));
@@ -114,7 +50,7 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
     if exp.calibration {
         for v in &exp.variants {
             for b in &exp.all_backbones() {
-                if let Some(t) = super::calibration::table(cells, &v.name, b) {
+                if let Some(t) = calibration_table(cells, &v.name, b) {
                     s += &t;
                     s += "\n";
                 }
@@ -179,29 +115,6 @@ pub fn table(exp: &Experiment, cells: &[CellResult]) -> String {
         );
     }
     s
-}
-
-impl CellResult {
-    /// Computes mR@1, mIR@1 and both forgetting figures from the recall matrix, so that
-    /// results written before a metric existed gain it without retraining.
-    pub fn rescore(&mut self) {
-        let joint = self.steps.len() == 1 && self.steps[0] == JOINT;
-        let s = Scores::of(&self.recall_matrix, joint);
-        self.mean_recall_at_1 = s.mean_recall_at_1;
-        self.mir_at_1 = s.mir_at_1;
-        self.forgetting = s.forgetting;
-        self.forgetting_tracker = s.forgetting_tracker;
-    }
-
-    /// The cell's folder under `cells/`.
-    pub fn dir_name(&self) -> String {
-        super::runner::cell_name(
-            &self.variant,
-            &self.backbone,
-            self.seed,
-            self.trained_on.as_deref(),
-        )
-    }
 }
 
 /// One grid point of a sweep: its recipe, each variant's validation mR@1 per seed and the
@@ -316,21 +229,104 @@ pub fn write_reports(
     write_atomic(&out.join("table.md"), table(exp, cells).as_bytes())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::{mean_pm, median};
-
-    #[test]
-    fn one_seed_shows_no_spread() {
-        assert_eq!(mean_pm(&[50.0]), "50.0");
-        assert_eq!(mean_pm(&[1.0, 3.0]), "2.0 ± 1.4");
+/// The calibration tables of `cells` (those of `backbone` that carry rows), mean ± std over
+/// seeds, and what they say against the benchmark's targets.
+fn calibration_table(cells: &[CellResult], variant: &str, backbone: &str) -> Option<String> {
+    let group: Vec<&CellResult> = cells
+        .iter()
+        .filter(|c| c.variant == variant && c.backbone == backbone && !c.calibration.is_empty())
+        .collect();
+    let first = group.first()?;
+    let mut s = format!(
+        "## Calibration, {variant} / {backbone} ({} seeds, validation split)\n\n\
+         | environment | frozen | trained | trained − frozen | near / far (trained) | near / far (frozen) | after the next step | loss | BatchNorm re-estimated | loss from statistics |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+        group.len()
+    );
+    let n = first.calibration.len();
+    let of = |k: usize, f: &dyn Fn(&CalibrationRow) -> Option<f64>| -> Vec<f64> {
+        group
+            .iter()
+            .filter_map(|c| c.calibration.get(k).and_then(f))
+            .collect()
+    };
+    let show = |v: Vec<f64>| {
+        if v.is_empty() {
+            "–".to_string()
+        } else {
+            mean_pm(&v)
+        }
+    };
+    let split = |v: Vec<f64>, w: Vec<f64>| format!("{} / {}", show(v), show(w));
+    let (mut gains, mut trained, mut frozen, mut losses, mut explained) =
+        (vec![], vec![], vec![], vec![], vec![]);
+    for k in 0..n {
+        let name = &first.calibration[k].environment;
+        let gain = of(k, &|r| Some(r.trained - r.frozen));
+        let loss = of(k, &|r| r.after_next.map(|a| r.trained - a));
+        // The share of the loss the re-estimated statistics win back, per seed.
+        let share = of(k, &|r| match (r.after_next, r.reestimated) {
+            (Some(a), Some(b)) if r.trained - a > 1.0 => Some(100.0 * (b - a) / (r.trained - a)),
+            _ => None,
+        });
+        let _ = writeln!(
+            s,
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            show(of(k, &|r| Some(r.frozen))),
+            show(of(k, &|r| Some(r.trained))),
+            show(gain.clone()),
+            split(
+                of(k, &|r| r.trained_split.near()),
+                of(k, &|r| r.trained_split.far())
+            ),
+            split(
+                of(k, &|r| r.frozen_split.near()),
+                of(k, &|r| r.frozen_split.far())
+            ),
+            show(of(k, &|r| r.after_next)),
+            show(loss.clone()),
+            show(of(k, &|r| r.reestimated)),
+            if share.is_empty() {
+                "–".into()
+            } else {
+                format!("{} %", mean_pm(&share))
+            },
+        );
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        gains.push(mean(&gain));
+        trained.push(mean(&of(k, &|r| Some(r.trained))));
+        frozen.push(mean(&of(k, &|r| Some(r.frozen))));
+        if !loss.is_empty() {
+            losses.push(mean(&loss));
+        }
+        if !share.is_empty() {
+            explained.push(mean(&share));
+        }
     }
-
-    #[test]
-    fn the_median_is_the_middle_value_or_the_mean_of_the_middle_two() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median(&[4.0, 1.0, 30.0, 2.0]), Some(3.0));
-        assert_eq!(median(&[0.5]), Some(0.5));
-        assert_eq!(median(&[]), None);
+    let doubled = trained
+        .iter()
+        .zip(&frozen)
+        .filter(|(t, f)| **t >= 2.0 * **f)
+        .count();
+    let above_60 = trained.iter().filter(|&&t| t >= 60.0).count();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let _ = write!(
+        s,
+        "\nLearnable: trained ≥ 2 × frozen on {doubled} of {n} environments, {:+.1} R@1 over frozen on average, ≥ 60 on {above_60}. \
+         Forgetting: one more step costs {:.1} R@1 on average",
+        mean(&gains),
+        mean(&losses),
+    );
+    if !explained.is_empty() {
+        let _ = write!(
+            s,
+            ", of which re-estimating BatchNorm on the old environment wins back {:.0} %",
+            mean(&explained)
+        );
     }
+    let _ = writeln!(
+        s,
+        ". Near / far: R@1 of the queries under / over {SPLIT_M} m from their match, pooled over pairs."
+    );
+    Some(s)
 }

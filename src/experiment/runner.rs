@@ -3,18 +3,20 @@
 //! step of every cell.
 
 use super::calibration;
+use super::cell::{cell_name, CellResult, UNTRAINED};
 use super::config::{Experiment, Variant};
-use super::report::{write_reports, CellResult};
+use super::report::write_reports;
 use super::shard::Shard;
 use crate::backend::BackendKind;
 use crate::data::environment::{load_all, Environment, HeldOut, LoadParts};
 use crate::data::protocol::Protocol;
 use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
-use crate::eval::learned::{evaluate_held_out, ModelEmbedder};
+use crate::eval::learned::evaluate_held_out;
 use crate::eval::metrics::JOINT;
 use crate::fsutil::{write_atomic, FolderLock};
 use crate::learn::dataset::TrainingSet;
+use crate::learn::embedder::ModelEmbedder;
 use crate::learn::learner::{init_backbone, ContinualLearner, TrainLog};
 use crate::learn::memory::MemoryBank;
 use crate::learn::strategy::Memory;
@@ -22,7 +24,7 @@ use crate::model::encoder::Encoder;
 use crate::model::encoder::PROJECTION_DIM;
 use crate::model::head::ProjectionHead;
 use crate::model::{backbone, checkpoint, DESCRIPTOR_DIM};
-use crate::sim::rng::stream;
+use crate::rng::stream;
 use crate::sim::{generate, GenerateOptions, Preset};
 use burn::module::Module;
 use burn::tensor::Device;
@@ -430,9 +432,6 @@ fn resolved_config(exp: &Experiment, protocol: &Path, backend: BackendKind) -> S
     )
 }
 
-/// What the untrained row of a transfer matrix is called in `trained_on`.
-pub const UNTRAINED: &str = "none";
-
 /// The benchmark a protocol names: the generator's identity, or for data of one's own the
 /// protocol's name.
 pub fn benchmark_label(protocol: &Protocol) -> String {
@@ -565,14 +564,6 @@ fn first_step_fingerprint(f: &FingerprintInput, first_environment: &str) -> Opti
         trained_on: Some(f.trained_on.unwrap_or(first_environment)),
         ..*f
     }))
-}
-
-/// The folder name of a cell under `cells/`.
-pub fn cell_name(variant: &str, backbone: &str, seed: u64, trained_on: Option<&str>) -> String {
-    match trained_on {
-        Some(on) => format!("{variant}__{backbone}__s{seed}__on-{on}"),
-        None => format!("{variant}__{backbone}__s{seed}"),
-    }
 }
 
 /// A protocol path relative to the working directory where it lies below it, so that a clone

@@ -3,7 +3,7 @@
 //! cell's part follows from a hash of its name alone, so every shard, and every rerun, agrees
 //! on it without any of them talking to the others.
 
-use crate::sim::rng::{label, mix};
+use crate::rng::{label, mix};
 use std::str::FromStr;
 
 /// The part `index` (1-based) of `count`.

@@ -2,8 +2,8 @@
 //! model trained on one environment alone, for each environment in turn, and of an untrained
 //! model; and the figures that say how large the domain gaps are.
 
-use super::report::{mean_std, median, CellResult};
-use super::runner::UNTRAINED;
+use super::cell::{CellResult, UNTRAINED};
+use crate::stats::{mean_std, median};
 use std::fmt::Write as _;
 
 /// Mean and spread over seeds of R@1(trained on row, tested on column).

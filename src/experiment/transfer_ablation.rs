@@ -8,9 +8,9 @@
 //! it is switched off. A negative share means the gap grew without it.
 
 use super::figures::read_results;
-use super::report::mean_std;
 use super::transfer::TransferMatrix;
 use crate::error::{Error, Result};
+use crate::stats::mean_std;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 

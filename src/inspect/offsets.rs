@@ -8,7 +8,7 @@
 //! statistic makes that visible before anything is trained.
 
 use crate::data::environment::{EvalProtocol, ScanSet};
-use crate::eval::recall::{pair_offsets, revisit_offsets};
+use crate::data::matches::{pair_offsets, revisit_offsets};
 
 /// The offset of every scored query, in metres: per ordered pair of sessions of one group
 /// (multi-session), or per revisit against the scans at least `exclude_recent_s` older

@@ -8,6 +8,7 @@ pub mod config;
 pub mod contrastive;
 pub mod dataset;
 pub mod distill;
+pub mod embedder;
 pub mod greedy_memory;
 pub mod input;
 pub mod learner;

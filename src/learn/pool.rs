@@ -6,10 +6,10 @@
 
 use super::config::Negatives;
 use super::dataset::TrainingSet;
-use super::input::{eval_subsample, to_tensor};
 use crate::data::preprocess::Cloud;
 use crate::data::tuples::Tuples;
 use crate::model::encoder::Encoder;
+use crate::model::input::{eval_subsample, to_tensor};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::seq::index::sample;
 use rand::Rng;

@@ -4,9 +4,9 @@
 //! step cost an old environment is those statistics following the newest one rather than
 //! the weights forgetting.
 
-use super::input::{eval_subsample, to_tensor};
 use crate::data::preprocess::Cloud;
 use crate::model::encoder::Encoder;
+use crate::model::input::{eval_subsample, to_tensor};
 use burn::tensor::Device;
 
 /// Forward passes BatchNorm re-estimates over: each moves the running statistics by its
@@ -84,7 +84,7 @@ mod tests {
             let device = Device::flex().autodiff();
             let entry = backbone(name).unwrap();
             let model = Encoder::new(init_backbone(entry, &device, 3), false, &device);
-            let mut rng = crate::sim::rng::stream(5, &[1]);
+            let mut rng = crate::rng::stream(5, &[1]);
             let clouds: Vec<Cloud> = (0..12)
                 .map(|_| {
                     (0..entry.points)

@@ -9,6 +9,7 @@ pub mod basic_block;
 pub mod checkpoint;
 pub mod encoder;
 pub mod head;
+pub mod input;
 pub mod logg3d;
 pub mod minkloc3d;
 pub mod netvlad;

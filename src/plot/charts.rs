@@ -3,7 +3,7 @@
 //! scatter plots of embeddings, and stacked bars. Axes, ticks and series come from
 //! `plotters`; every label is laid out at its measured width, so none is cut.
 
-use super::figure::{font, rgb, text_width, Color, Figure, BLACK, GREY, LIGHT, PALETTE, WHITE};
+use super::style::{font, rgb, text_width, Color, BLACK, GREY, LIGHT, PALETTE, WHITE};
 use plotters::coord::ranged1d::SegmentedCoord;
 use plotters::coord::types::{RangedCoordf64, RangedCoordi32};
 use plotters::coord::Shift;
@@ -688,48 +688,49 @@ fn draw_scatter<DB: DrawingBackend>(
 }
 
 /// Heatmaps side by side (`columns` per row of panels); `axes` say what rows and columns are.
-pub fn heatmaps(title: &str, axes: [&str; 2], panels: Vec<Heatmap>, columns: usize) -> Figure {
-    Figure::new(Chart::Heatmaps {
+pub fn heatmaps(title: &str, axes: [&str; 2], panels: Vec<Heatmap>, columns: usize) -> Chart {
+    Chart::Heatmaps {
         title: title.into(),
         axes: axes.map(String::from),
         panels,
         columns,
-    })
+    }
 }
 
 /// Line charts side by side over the same x labels, one legend for all (series share names
 /// and colours).
-pub fn lines(title: &str, x_axis: &str, panels: Vec<Lines>) -> Figure {
-    Figure::new(Chart::Lines {
+pub fn lines(title: &str, x_axis: &str, panels: Vec<Lines>) -> Chart {
+    Chart::Lines {
         title: title.into(),
         x_axis: x_axis.into(),
         panels,
-    })
+    }
 }
 
 /// Scatter plots side by side (`columns` per row), one legend of class names.
-pub fn scatters(title: &str, panels: Vec<Scatter>, classes: &[String], columns: usize) -> Figure {
-    Figure::new(Chart::Scatters {
+pub fn scatters(title: &str, panels: Vec<Scatter>, classes: &[String], columns: usize) -> Chart {
+    Chart::Scatters {
         title: title.into(),
         panels,
         classes: classes.to_vec(),
         columns,
-    })
+    }
 }
 
 /// Stacked bars side by side, one legend of stack names.
-pub fn bars(title: &str, axes: [&str; 2], panels: Vec<Bars>) -> Figure {
-    Figure::new(Chart::Bars {
+pub fn bars(title: &str, axes: [&str; 2], panels: Vec<Bars>) -> Chart {
+    Chart::Bars {
         title: title.into(),
         x_axis: axes[0].into(),
         y_axis: axes[1].into(),
         panels,
-    })
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plot::Figure;
 
     fn names(n: &[&str]) -> Vec<String> {
         n.iter().map(|s| s.to_string()).collect()
@@ -782,7 +783,7 @@ mod tests {
         // A proportional font: "riverside" is wider than "dcc" by more than its 6 letters'
         // share of a monospaced width would make it.
         assert!(text_width("riverside", LABEL) > 2.0 * text_width("dcc", LABEL));
-        let fig = heatmaps("t", ["trained on", "tested on"], vec![panel], 4);
+        let fig = Figure::new(heatmaps("t", ["trained on", "tested on"], vec![panel], 4));
         let svg = fig.to_svg().unwrap();
         let texts = svg_texts(&svg);
         for c in &envs {
@@ -805,7 +806,7 @@ mod tests {
             vec![(0, 48.0, 50.0, 52.0), (1, 37.0, 40.0, 43.0)]
         );
         let fig = |s: Series| {
-            lines(
+            Figure::new(lines(
                 "curves",
                 "after training on",
                 vec![Lines {
@@ -814,7 +815,7 @@ mod tests {
                     y_label: "R@1 (%)".into(),
                     series: vec![s],
                 }],
-            )
+            ))
         };
         let with = fig(spread).to_png().unwrap();
         let without = fig(series(vec![])).to_png().unwrap();

@@ -4,6 +4,7 @@
 
 pub mod charts;
 pub mod figure;
+pub mod style;
 pub mod tsne;
 
 pub use figure::Figure;

@@ -5,8 +5,8 @@
 //! the in-house runs a few days. With the dates mechanism on, each environment follows its
 //! dataset's calendar; without it every traversal draws the same moderate changes.
 
-use super::rng::{label, stream};
 use super::vegetation::Foliage;
+use crate::rng::{label, stream};
 use rand::Rng;
 
 /// How far apart an environment's traversals are.

@@ -6,14 +6,13 @@
 //! world's axes (the scan is turned from the sensor's heading into the world frame about the
 //! sensor), as PointNetVLAD's submaps do.
 
+use super::context::Context;
 use super::date::{Calendar, Date};
 use super::drive::{Drive, Traffic};
-use super::generate::{
-    check_multi_session, route_regions, write_pnv_split, Context, HeldOutRun, Submap,
-};
+use super::held_out::{check_multi_session, route_regions, HeldOutRun};
+use super::pnv_writer::{write_pnv_split, Submap};
 use super::preset::PnvSizes;
 use super::realism::Mechanism;
-use super::rng::{label, stream};
 use super::roads::Route;
 use super::sensor::Lidar;
 use super::town::{Town, TownKind};
@@ -21,6 +20,7 @@ use crate::data::pnv::{PnvLayout, Split};
 use crate::data::preprocess::{crop_radius, prepare_pnv, remove_ground, Cloud};
 use crate::data::protocol::{EnvironmentSpec, Format};
 use crate::error::Result;
+use crate::rng::{label, stream};
 use rand::Rng;
 use rayon::prelude::*;
 use std::path::Path;

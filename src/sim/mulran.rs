@@ -9,19 +9,19 @@
 //! generator checks that every held-out sequence has revisits older than the protocol's 90 s
 //! window, and lengthens the walk until it has.
 
+use super::context::Context;
 use super::date::{Calendar, Date};
 use super::drive::{Drive, Traffic};
-use super::generate::Context;
 use super::preset::MulranSizes;
 use super::realism::{Mechanism, Realism};
-use super::rng::{label, stream};
 use super::roads::{RoadGraph, Route};
 use super::sensor::Lidar;
 use super::town::{Town, TownKind};
+use crate::data::matches::revisits;
 use crate::data::mulran::{self, Pose};
 use crate::data::protocol::{EnvironmentSpec, Format};
 use crate::error::{Error, Result};
-use crate::eval::recall::revisits;
+use crate::rng::{label, stream};
 use rand::Rng;
 use rayon::prelude::*;
 use std::path::Path;

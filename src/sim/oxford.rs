@@ -5,14 +5,13 @@
 //! With the frames mechanism on, a submap keeps the world's axes (centred on the vehicle's
 //! estimated position, not rotated into its heading), as the published submaps do.
 
+use super::context::Context;
 use super::date::{Calendar, Date};
 use super::drive::{Drive, Traffic};
-use super::generate::{
-    check_multi_session, route_regions, write_pnv_split, Context, HeldOutRun, Submap,
-};
+use super::held_out::{check_multi_session, route_regions, HeldOutRun};
+use super::pnv_writer::{write_pnv_split, Submap};
 use super::preset::PnvSizes;
 use super::realism::Mechanism;
-use super::rng::{label, stream};
 use super::roads::Route;
 use super::sensor::Lidar;
 use super::town::{Town, TownKind};
@@ -20,6 +19,7 @@ use crate::data::pnv::{PnvLayout, Split};
 use crate::data::preprocess::{prepare_pnv, remove_ground};
 use crate::data::protocol::{EnvironmentSpec, Format};
 use crate::error::Result;
+use crate::rng::{label, stream};
 use rand::Rng;
 use rayon::prelude::*;
 use std::path::Path;

@@ -10,12 +10,12 @@ use super::building::{Plot, Template};
 use super::date::Date;
 use super::furniture::furniture;
 use super::realism::{Mechanism, Realism};
-use super::rng::{label, stream};
 use super::roads::{dist, RoadGraph};
 pub use super::style::TownKind;
 use super::style::{Furniture, Style};
 use super::vegetation::{bush, hedge, Tree};
 use super::world::{Ground, Material, Object, River, Shape, World};
+use crate::rng::{label, stream};
 use rand::Rng;
 
 #[derive(Clone, Debug)]

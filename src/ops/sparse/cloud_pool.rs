@@ -24,6 +24,9 @@ use rayon::prelude::*;
 use std::sync::Arc;
 use wide::f32x8;
 
+/// The profile's name for per-cloud pooling, composed or fused.
+pub(super) const POOLING: &str = "per-cloud pooling";
+
 /// Which cloud each row belongs to, and each cloud's rows.
 #[derive(Debug)]
 pub struct CloudRows {
@@ -337,7 +340,7 @@ impl<B: CloudPoolOps> Backward<B, 1> for CloudMaxBackward {
     type State = (FloatTensor<B>, Arc<CloudRows>, FloatTensor<B>);
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
-        profile::operation(super::pool::POOLING, || {
+        profile::operation(POOLING, || {
             let [node_x] = ops.parents;
             let grad = grads.consume::<B>(&ops.node);
             let (x, clouds, output) = ops.state;
@@ -362,7 +365,7 @@ impl<B: CloudPoolOps> Backward<B, 2> for GemBackward {
     );
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-        profile::operation(super::pool::POOLING, || {
+        profile::operation(POOLING, || {
             let [node_x, node_p] = ops.parents;
             let grad = grads.consume::<B>(&ops.node);
             let (x, p, pooling, output, sums) = ops.state;

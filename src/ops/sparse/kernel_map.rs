@@ -6,8 +6,8 @@
 //! grid. (A hash lookup per (output, offset) cost about twice as much; the tests keep it as
 //! the reference.)
 
+use super::coords::{key_shift, CoordSet};
 use super::row_parts::RowParts;
-use super::tensor::{key_shift, CoordSet};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
 use std::sync::{Arc, OnceLock};
@@ -307,7 +307,7 @@ impl KernelMap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::sparse::tensor::{key, Coord};
+    use crate::ops::sparse::coords::{key, Coord};
     use rand::{Rng, SeedableRng};
     use std::collections::{HashMap, HashSet};
 

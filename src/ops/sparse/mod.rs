@@ -3,6 +3,7 @@
 
 pub mod cloud_pool;
 pub mod conv;
+pub mod coords;
 pub mod fused;
 pub mod kernel_map;
 pub mod pool;

@@ -2,7 +2,7 @@
 //! index-adding rows into their cloud, or by padding each cloud's rows into a dense block; on
 //! flex, GeM and the maximum run as the fused operations of [`super::cloud_pool`].
 
-use super::cloud_pool::{cloud_max, gem, CloudRows};
+use super::cloud_pool::{cloud_max, gem, CloudRows, POOLING};
 use super::tensor::SparseTensor;
 use crate::ops::flex_op;
 use crate::profile;
@@ -11,7 +11,6 @@ use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use std::sync::Arc;
 
 /// The operations' name in `ccl bench --profile` (the fused ones' backward counts too).
-pub(super) const POOLING: &str = "per-cloud pooling";
 
 fn cloud_rows(x: &SparseTensor) -> CloudRows {
     CloudRows::new(x.coords().batch_of_rows(), x.context.batch)

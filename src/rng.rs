@@ -1,8 +1,8 @@
-//! Deterministic random streams.
+//! Deterministic random streams, for the generator and for training alike.
 //!
-//! Every random decision of the simulator draws from a ChaCha stream whose seed is derived from
-//! the user's seed and a path of labels (environment, run, scan …), so results do not depend
-//! on thread scheduling or on the order in which independent parts are generated.
+//! Every random decision draws from a ChaCha stream whose seed is derived from the user's seed
+//! and a path of labels (environment, run, scan, step, epoch …), so results do not depend on
+//! thread scheduling or on the order in which independent parts run.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
