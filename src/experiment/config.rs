@@ -2,7 +2,7 @@
 //! variants, backbones, seeds and the training settings. A new variant is a table here, not code.
 
 use crate::error::{Error, IoContext, Result};
-use crate::learn::config::{is_default, Forget, Negatives, Selection, TrainingConfig};
+use crate::learn::config::{is_default, TrainingConfig};
 use crate::learn::strategy::Prompting;
 pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
 use crate::sim::Preset;
@@ -31,21 +31,10 @@ pub struct Variant {
     /// LifelongPR's prompt and how it trains: none, one-stage, two-stage, prompt-only.
     #[serde(default, skip_serializing_if = "is_default")]
     pub prompt: Prompting,
-    /// The key encoder's momentum for this variant (default: `training.contrastive`'s).
+    /// `[variant.training]`: keys of `[training]` this variant sets otherwise, merged over the
+    /// experiment's (and its backbone's recipe): `[variant.training.contrastive] momentum = 0.9`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub momentum: Option<f64>,
-    /// Negatives per query in the first step for this variant.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub negatives: Option<Negatives>,
-    /// Negatives per query in later steps for this variant.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub continual_negatives: Option<Negatives>,
-    /// The memory's selection policy for this variant (default: `training.memory`'s).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub selection: Option<Selection>,
-    /// The memory's forgetting policy for this variant.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub forget: Option<Forget>,
+    pub training: Option<toml::Table>,
     /// Learning rate and epochs of a sweep's grid point (set by [`Experiment::cell_variants`]).
     #[serde(skip)]
     pub recipe: Recipe,
@@ -164,37 +153,75 @@ pub fn recipe_label(r: &Recipe) -> String {
     parts.join(",")
 }
 
+/// A resolved configuration written before `[variant.training]` existed, rewritten to it:
+/// its variants' own `momentum`, `negatives` and `continual_negatives` move to
+/// `training.contrastive`, `selection` and `forget` to `training.memory`. Results folders made
+/// then still compare equal to the same experiment now.
+pub fn migrate_variant_overrides(resolved: &mut toml::Table) {
+    let Some(toml::Value::Array(variants)) = resolved.get_mut("variant") else {
+        return;
+    };
+    for v in variants.iter_mut().filter_map(toml::Value::as_table_mut) {
+        for (section, keys) in [
+            (
+                "contrastive",
+                &["momentum", "negatives", "continual_negatives"][..],
+            ),
+            ("memory", &["selection", "forget"][..]),
+        ] {
+            for key in keys {
+                if let Some(value) = v.remove(*key) {
+                    let training = v
+                        .entry("training")
+                        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                    if let Some(t) = training.as_table_mut() {
+                        let part = t
+                            .entry(section)
+                            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                        if let Some(part) = part.as_table_mut() {
+                            part.insert((*key).to_string(), value);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `over` merged into `base`, table by table; any other value of `over` replaces `base`'s.
+fn merge(base: &mut toml::Table, over: &toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            _ => {
+                base.insert(key.clone(), value.clone());
+            }
+        }
+    }
+}
+
 impl Variant {
-    /// The experiment's training settings with this variant's overrides applied.
-    pub fn training(&self, base: &TrainingConfig) -> TrainingConfig {
-        let mut t = base.clone();
+    /// `base` with this variant's `[variant.training]` merged over it, then a sweep's grid
+    /// point.
+    pub fn training(&self, base: &TrainingConfig) -> std::result::Result<TrainingConfig, String> {
+        let mut t = match &self.training {
+            None => base.clone(),
+            Some(over) => {
+                let mut table = toml::Table::try_from(base).expect("training settings serialise");
+                merge(&mut table, over);
+                table
+                    .try_into()
+                    .map_err(|e: toml::de::Error| format!("[variant.training]: {}", e.message()))?
+            }
+        };
         self.recipe.apply(self.objective, &mut t);
-        if let Some(m) = self.momentum {
-            t.contrastive.momentum = m;
-        }
-        if let Some(n) = self.negatives {
-            t.contrastive.negatives = n;
-        }
-        if let Some(n) = self.continual_negatives {
-            t.contrastive.continual_negatives = n;
-        }
-        if let Some(s) = self.selection {
-            t.memory.selection = s;
-        }
-        if let Some(f) = self.forget {
-            t.memory.forget = f;
-        }
-        t
+        Ok(t)
     }
 
     /// The variant without its overrides (they live in the effective training settings).
     pub fn without_overrides(&self) -> Variant {
         Variant {
-            momentum: None,
-            negatives: None,
-            continual_negatives: None,
-            selection: None,
-            forget: None,
+            training: None,
             recipe: Recipe::default(),
             ..self.clone()
         }
@@ -308,6 +335,7 @@ impl Experiment {
         let text = std::fs::read_to_string(path).at(path)?;
         let mut table: toml::Table =
             toml::from_str(&text).map_err(|e| Error::config(path, e.message()))?;
+        migrate_variant_overrides(&mut table);
         let backend = match table.remove("backend") {
             Some(toml::Value::String(b)) => b,
             _ => {
@@ -351,9 +379,20 @@ impl Experiment {
             .collect()
     }
 
-    /// A variant's training settings on `backbone`: `[training]`, the backbone's recipe (and
-    /// its objective's recipe there), then the variant's own overrides.
+    /// A variant's training settings on `backbone`, each layer replacing the keys it names:
+    /// `[training]`, the backbone's recipe (then its objective's recipe there), the variant's
+    /// `[variant.training]`, and a sweep's grid point. Validated when the file is loaded, so
+    /// it cannot fail on a loaded experiment.
     pub fn training_for(&self, variant: &Variant, backbone: &str) -> TrainingConfig {
+        self.try_training_for(variant, backbone)
+            .expect("validated when the experiment was loaded")
+    }
+
+    fn try_training_for(
+        &self,
+        variant: &Variant,
+        backbone: &str,
+    ) -> std::result::Result<TrainingConfig, String> {
         let mut base = self.training.clone();
         if let Some(r) = self.recipe.get(backbone) {
             r.apply(variant.objective, &mut base);
@@ -447,11 +486,15 @@ impl Experiment {
                     }
                 }
             }
-            if (v.selection.is_some() || v.forget.is_some())
-                && v.memory == crate::learn::strategy::Memory::None
-            {
+            let shapes_memory = v
+                .training
+                .as_ref()
+                .and_then(|t| t.get("memory"))
+                .and_then(|m| m.as_table())
+                .is_some_and(|m| m.contains_key("selection") || m.contains_key("forget"));
+            if shapes_memory && v.memory == crate::learn::strategy::Memory::None {
                 return Err(format!(
-                    "variant `{}`: `selection` and `forget` shape the memory; the variant has memory = \"none\"",
+                    "variant `{}`: [variant.training.memory] `selection` and `forget` shape the memory; the variant has memory = \"none\"",
                     v.name
                 ));
             }
@@ -468,8 +511,8 @@ impl Experiment {
                 ));
             }
             for b in &all {
-                self.training_for(v, b)
-                    .validate()
+                self.try_training_for(v, b)
+                    .and_then(|t| t.validate())
                     .map_err(|m| format!("variant `{}`: {m}", v.name))?;
             }
         }
@@ -488,6 +531,7 @@ impl Experiment {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learn::config::Negatives;
 
     #[test]
     fn variant_overrides_replace_only_their_keys() {
@@ -496,10 +540,10 @@ mod tests {
         )
         .unwrap();
         let v: Variant = toml::from_str(
-            "name = \"m\"\nobjective = \"contrastive\"\nmomentum = 0.9\ncontinual_negatives = 100",
+            "name = \"m\"\nobjective = \"contrastive\"\n[training.contrastive]\nmomentum = 0.9\ncontinual_negatives = 100",
         )
         .unwrap();
-        let t = v.training(&base);
+        let t = v.training(&base).unwrap();
         assert_eq!(t.contrastive.momentum, 0.9);
         assert_eq!(t.contrastive.continual_negatives, Negatives::Count(100));
         assert_eq!(t.contrastive.negatives, base.contrastive.negatives);
@@ -510,6 +554,11 @@ mod tests {
             !plain.contains("momentum") && !plain.contains("negatives"),
             "{plain}"
         );
+        // A key [training] does not have is refused, named.
+        let bad: Variant =
+            toml::from_str("name = \"m\"\n[training.contrastive]\nmomentun = 0.9").unwrap();
+        let e = bad.training(&base).unwrap_err();
+        assert!(e.contains("momentun"), "{e}");
     }
 
     const TWO_OBJECTIVES: &str = r#"

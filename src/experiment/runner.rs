@@ -416,6 +416,7 @@ fn same_settings(previous: &str, resolved: &str) -> bool {
         let mut table: toml::Table = toml::from_str(text).ok()?;
         table.remove("backbones");
         table.remove("seeds");
+        super::config::migrate_variant_overrides(&mut table);
         Some(table)
     };
     settings(previous).is_some_and(|p| Some(p) == settings(resolved))
