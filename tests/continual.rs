@@ -359,7 +359,7 @@ fn ordered_values<M: Module>(m: &M) -> Vec<Vec<f32>> {
 /// to what a first step reads changes it.
 #[test]
 fn a_first_step_reads_only_what_its_fingerprint_keeps() {
-    use ccl::learn::config::{AllRows, KdWeighting, Selection};
+    use ccl::learn::config::{AllRows, KdWeighting};
     use ccl::learn::strategy::{Distillation, Memory, Strategy};
     let set = toy_set(8);
     let train = |strategy: Strategy, config: &TrainingConfig| {
@@ -378,7 +378,7 @@ fn a_first_step_reads_only_what_its_fingerprint_keeps() {
     later.contrastive.continual_negatives = Negatives::Every(AllRows::All);
     later.memory.pairs = 2;
     later.memory.pairs_per_batch = Some(1);
-    later.memory.selection = Selection::Greedy;
+    later.memory.selection = "greedy".into();
     later.distillation.temperature = 0.5;
     later.distillation.weighting = KdWeighting::Sigmoid;
     later.distillation.structure_weight = 1.0;

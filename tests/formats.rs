@@ -261,7 +261,7 @@ fn missing_data_and_bad_protocols_are_config_errors() {
 fn shipped_protocols_parse() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut seen = 0;
-    for dir in ["configs/protocols", "experiments/probes/protocols"] {
+    for dir in ["configs/protocols"] {
         for e in std::fs::read_dir(root.join(dir)).unwrap() {
             let path = e.unwrap().path();
             let p = Protocol::load(&path).unwrap_or_else(|e| panic!("{e}"));
@@ -270,5 +270,5 @@ fn shipped_protocols_parse() {
             seen += 1;
         }
     }
-    assert_eq!(seen, 3);
+    assert_eq!(seen, 1);
 }

@@ -109,14 +109,15 @@ fn shapes_and_permutation_invariance() {
     }
 }
 
-/// The architecture probe is the demo network with both T-Nets taken out, nothing else.
+/// The network without T-Nets is the demo network with both T-Nets taken out, nothing else.
 #[test]
-fn the_probe_without_t_nets_is_the_small_network_less_both_t_nets() {
+fn the_network_without_t_nets_is_the_small_network_less_both_t_nets() {
     let device = flex();
     let config = PointNetVladConfig::small();
     let tnet = |k| TNet::new(k, &config.tnet_points, &config.tnet_fc, &device).num_params();
     let whole = small(&device).num_params();
-    let probe = (backbone("pointnetvlad-small-no-tnet").unwrap().build)(&device);
+    let probe =
+        Backbone::PointNetVlad(PointNetVladConfig::small_without_transforms().init(&device));
     assert_eq!(probe.num_params(), whole - tnet(3) - tnet(config.mlp1[1]));
     let data = random_clouds(2, 1024, 4);
     let out = values(probe.valid().forward(tensor3(&data, 2, 1024, &device)));
@@ -255,9 +256,13 @@ fn unavailable_backends_and_unknown_names_are_clear_errors() {
     }
     let e = backbone("pointnetvlda").err().unwrap().to_string();
     assert!(e.contains("pointnetvlad-small"), "{e}");
+    // On the command line, a name the registry lacks is refused with the names it has.
     let (code, _, stderr) = common::ccl(&["model", "summary", "nope"]);
-    assert_eq!(code, 1);
-    assert!(stderr.contains("unknown backbone `nope`"), "{stderr}");
+    assert_eq!(code, 2);
+    assert!(
+        stderr.contains("invalid value 'nope'") && stderr.contains("minkloc3d-small"),
+        "{stderr}"
+    );
 }
 
 /// A tiny training set: `places` places 30 m apart in a line, two scans each, random clouds.

@@ -1,10 +1,11 @@
 //! Training settings, read from the `[training]` table of an experiment file.
 
 use super::adam::FusedAdam;
+pub use super::memory::MemoryConfig;
 use super::strategy::Objective;
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::momentum::MomentumConfig;
-use burn::optim::{AdamWConfig, ModuleOptimizer, SgdConfig};
+use burn::optim::{ModuleOptimizer, SgdConfig};
 use serde::{Deserialize, Serialize};
 
 fn default_pairs() -> usize {
@@ -159,84 +160,9 @@ impl ContrastiveConfig {
     }
 }
 
-fn default_memory_pairs() -> usize {
-    256
-}
-
-/// `[training.memory]`: the memory bank of past places (REFERENCE §4).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MemoryConfig {
-    /// Capacity in pairs (anchor + positive).
-    #[serde(default = "default_memory_pairs")]
-    pub pairs: usize,
-    /// Memory pairs beside every current batch under `memory = "review"`
-    /// (default: `pairs_per_batch`).
-    #[serde(default)]
-    pub pairs_per_batch: Option<usize>,
-    /// How the environment just learnt fills its share of the bank.
-    #[serde(default, skip_serializing_if = "is_default")]
-    pub selection: Selection,
-    /// How an old environment's share shrinks to make room.
-    #[serde(default, skip_serializing_if = "is_default")]
-    pub forget: Forget,
-    /// The sign of the greedy score's similarity-to-memory term.
-    #[serde(default, skip_serializing_if = "is_default")]
-    pub memory_similarity: MemorySimilarity,
-}
-
-impl Default for MemoryConfig {
-    fn default() -> Self {
-        MemoryConfig {
-            pairs: default_memory_pairs(),
-            pairs_per_batch: None,
-            selection: Selection::default(),
-            forget: Forget::default(),
-            memory_similarity: MemorySimilarity::default(),
-        }
-    }
-}
-
 /// For keys whose default is left out of the resolved configuration (and so of fingerprints).
 pub(crate) fn is_default<T: Default + PartialEq>(v: &T) -> bool {
     *v == T::default()
-}
-
-/// `selection`: which of a finished environment's training pairs enter the memory.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Selection {
-    /// Every environment learnt so far gets an equal share; anchors drawn at random (InCloud's
-    /// and CCL's memory, and LifelongPR's "random" selection).
-    #[default]
-    Balanced,
-    /// As a reservoir sample over every training anchor seen so far: shares in proportion to
-    /// the environments' anchors, anchors drawn at random.
-    Random,
-    /// LifelongPR's scored pick (representative, diverse, uncertain), equal shares
-    /// ([`super::greedy_memory`]).
-    Greedy,
-}
-
-/// `forget`: which pairs an old environment gives up when its share shrinks.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Forget {
-    #[default]
-    Random,
-    /// LifelongPR's: re-scored with the new model, the least informative go first.
-    Greedy,
-}
-
-/// How the greedy score treats a candidate's closeness to what the memory already holds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum MemorySimilarity {
-    /// Added, as in LifelongPR's release (it favours places like those already held).
-    #[default]
-    Reward,
-    /// Subtracted, as the paper's text describes (it favours places unlike them).
-    Penalise,
 }
 
 /// Where the weight λ of the distillation term comes from.
@@ -400,6 +326,7 @@ impl TrainingConfig {
                 }
             }
         }
+        self.memory.validate()?;
         if self.memory.pairs == 0 {
             return Err("training.memory.pairs must be at least 1".into());
         }
@@ -436,7 +363,6 @@ impl TrainingConfig {
 pub enum OptimizerKind {
     Sgd,
     Adam,
-    Adamw,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -470,9 +396,6 @@ impl OptimizerConfig {
             OptimizerKind::Adam => {
                 FusedAdam::init((self.weight_decay > 0.0).then_some(self.weight_decay as f32))
             }
-            OptimizerKind::Adamw => AdamWConfig::new()
-                .with_weight_decay(self.weight_decay as f32)
-                .init(),
         }
     }
 }

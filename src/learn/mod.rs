@@ -9,7 +9,6 @@ pub mod contrastive;
 pub mod dataset;
 pub mod distill;
 pub mod embedder;
-pub mod greedy_memory;
 pub mod input;
 pub mod learner;
 pub mod memory;

@@ -119,16 +119,6 @@ pub const REGISTRY: &[BackboneEntry] = &[
         build: |d| Backbone::PointNetVlad(pointnetvlad::PointNetVladConfig::small().init(d)),
     },
     BackboneEntry {
-        name: "pointnetvlad-small-no-tnet",
-        description: "pointnetvlad-small without its two T-Nets (identity transforms): an architecture probe",
-        points: 1024,
-        build: |d| {
-            Backbone::PointNetVlad(
-                pointnetvlad::PointNetVladConfig::small_without_transforms().init(d),
-            )
-        },
-    },
-    BackboneEntry {
         name: "minkloc3d",
         description: "MinkLoc3D as published: voxels of 0.01, conv0 5³, widths 32-64-64, one top-down step, GeM",
         points: 4096,

@@ -12,7 +12,7 @@
 //! an old pair's stored score × normalised (s2' + s3'), s2' = 1 − max sim to the other pairs of
 //! its environment; the lowest go first. sim(a, b) = (cos(a, b) + 1) / 2 throughout.
 
-use super::config::MemorySimilarity;
+use super::MemorySimilarity;
 use crate::data::tuples::Tuples;
 use crate::eval::knn::Descriptors;
 use linfa::traits::{Fit, Predict};
@@ -102,7 +102,7 @@ pub fn select(
     share: usize,
     memory: &[Vec<f32>],
     memory_similarity: MemorySimilarity,
-    rng: &mut impl Rng,
+    rng: &mut (impl Rng + ?Sized),
 ) -> Vec<Chosen> {
     let (k, label) = clusters(views, anchors, rng.gen());
     let q = |a: usize| views.plain.row(a);
@@ -179,7 +179,7 @@ fn choose_positives(
     views: &Views,
     tuples: &Tuples,
     picked: &[(usize, f64)],
-    rng: &mut impl Rng,
+    rng: &mut (impl Rng + ?Sized),
 ) -> Vec<usize> {
     let q = |a: usize| views.plain.row(a);
     let mut chosen: Vec<usize> = vec![];

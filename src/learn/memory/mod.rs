@@ -1,23 +1,210 @@
 //! The memory bank of past places (REFERENCE §4): a fixed number of (anchor, positive) pairs
 //! over the environments learnt so far, refreshed after each step from the environment just
 //! finished. Two policies shape it, each composable with every method (`[training.memory]`):
-//! `selection` (which of the new environment's pairs enter, and how large each environment's
-//! share is) and `forget` (which pairs an old environment gives up when its share shrinks).
-//! The default, balanced shares of random anchors with random eviction from the most
-//! represented environment, is InCloud's and CCL's memory; the greedy policies are LifelongPR's
-//! ([`super::greedy_memory`]). The bank is saved beside every checkpoint, so a resumed run
-//! reviews the same places.
+//! a [`Selection`] (how large each environment's share is, and which of the new environment's
+//! pairs enter) and a [`Forgetting`] (which pairs an old environment gives up when its share
+//! shrinks). A policy is one file and one line of [`SELECTIONS`] or [`FORGETTINGS`]. The
+//! default, balanced shares of random anchors with random eviction from the most represented
+//! environment, is InCloud's and CCL's memory. The bank is saved beside every checkpoint, so a
+//! resumed run reviews the same places.
 
-use super::config::{Forget, MemoryConfig, Selection};
-use super::greedy_memory::{self, Views};
+pub mod balanced;
+pub mod greedy;
+pub mod greedy_scores;
+pub mod herding;
+pub mod proportional;
+pub mod random_eviction;
+
 use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
 use crate::eval::knn::Descriptors;
 use crate::fsutil::write_atomic;
-use rand::seq::SliceRandom;
-use rand::Rng;
+use rand::RngCore;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// Every selection policy, by the name `[training.memory] selection` gives it.
+pub const SELECTIONS: &[(&str, &dyn Selection)] = &[
+    ("balanced", &balanced::Balanced),
+    ("random", &proportional::Proportional),
+    ("greedy", &greedy::Greedy),
+    ("herding", &herding::Herding),
+];
+
+/// Every forgetting policy, by the name `[training.memory] forget` gives it.
+pub const FORGETTINGS: &[(&str, &dyn Forgetting)] = &[
+    ("random", &random_eviction::RandomEviction),
+    ("greedy", &greedy::Greedy),
+];
+
+/// Which pairs of the environment just learnt enter the bank, and how large each
+/// environment's share of it is.
+pub trait Selection: Sync {
+    /// Whether it describes clouds with the model just trained (it then costs model time).
+    fn embeds(&self) -> bool {
+        false
+    }
+
+    /// Puts the usable anchors in the order [`Selection::choose`] reads them: shuffled.
+    fn order(&self, anchors: &mut [usize], rng: &mut dyn RngCore) {
+        rand::seq::SliceRandom::shuffle(anchors, rng);
+    }
+
+    /// Each environment's share once `environment` joins with `anchors` usable anchors:
+    /// equal shares, of which only the new one is fixed (old environments give way from the
+    /// most represented).
+    fn shares(&self, bank: &mut MemoryBank, environment: usize, anchors: usize) -> Vec<usize> {
+        let counts = bank.composition();
+        let environments = counts.iter().filter(|&&c| c > 0).count() + 1;
+        let mut t = vec![0; counts.len().max(environment + 1)];
+        t[environment] = (bank.capacity / environments).min(anchors);
+        t
+    }
+
+    /// The new environment's `intake.share` pairs.
+    fn choose(
+        &self,
+        bank: &MemoryBank,
+        intake: &Intake,
+        embed: &mut dyn Embed,
+        rng: &mut dyn RngCore,
+    ) -> Vec<MemoryPair>;
+}
+
+/// Which pairs an old environment gives up when its share shrinks.
+pub trait Forgetting: Sync {
+    fn embeds(&self) -> bool {
+        false
+    }
+
+    /// A score per held pair, looked at before any pair goes (none: the policy keeps none, and
+    /// the pairs keep the scores they have).
+    fn scores(&self, _bank: &MemoryBank, _embed: &mut dyn Embed) -> Vec<f64> {
+        vec![]
+    }
+
+    /// Which of `held` (bank positions of the pairs of the environment giving way) goes.
+    fn evict(&self, held: &[usize], scores: &[f64], rng: &mut dyn RngCore) -> usize;
+}
+
+/// What a selection chooses from.
+pub struct Intake<'a> {
+    pub environment: usize,
+    pub tuples: &'a Tuples,
+    /// The scans with a positive, in the order [`Selection::order`] left them.
+    pub anchors: &'a [usize],
+    pub share: usize,
+    pub config: &'a MemoryConfig,
+}
+
+fn default_memory_pairs() -> usize {
+    256
+}
+fn default_selection() -> String {
+    "balanced".into()
+}
+fn default_forget() -> String {
+    "random".into()
+}
+fn is_default_selection(s: &str) -> bool {
+    s == "balanced"
+}
+fn is_default_forget(s: &str) -> bool {
+    s == "random"
+}
+fn is_reward(m: &MemorySimilarity) -> bool {
+    *m == MemorySimilarity::Reward
+}
+
+/// `[training.memory]`: the memory bank of past places (REFERENCE §4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MemoryConfig {
+    /// Capacity in pairs (anchor + positive).
+    #[serde(default = "default_memory_pairs")]
+    pub pairs: usize,
+    /// Memory pairs beside every current batch under `memory = "review"`
+    /// (default: `pairs_per_batch`).
+    #[serde(default)]
+    pub pairs_per_batch: Option<usize>,
+    /// A name of [`SELECTIONS`].
+    #[serde(
+        default = "default_selection",
+        skip_serializing_if = "is_default_selection"
+    )]
+    pub selection: String,
+    /// A name of [`FORGETTINGS`].
+    #[serde(default = "default_forget", skip_serializing_if = "is_default_forget")]
+    pub forget: String,
+    /// The sign of the greedy score's similarity-to-memory term.
+    #[serde(default, skip_serializing_if = "is_reward")]
+    pub memory_similarity: MemorySimilarity,
+}
+
+impl Default for MemoryConfig {
+    fn default() -> Self {
+        MemoryConfig {
+            pairs: default_memory_pairs(),
+            pairs_per_batch: None,
+            selection: default_selection(),
+            forget: default_forget(),
+            memory_similarity: MemorySimilarity::default(),
+        }
+    }
+}
+
+/// How the greedy score treats a candidate's closeness to what the memory already holds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MemorySimilarity {
+    /// Added, as in LifelongPR's release (it favours places like those already held).
+    #[default]
+    Reward,
+    /// Subtracted, as the paper's text describes (it favours places unlike them).
+    Penalise,
+}
+
+fn find<T: ?Sized>(table: &[(&str, &'static T)], name: &str) -> Option<&'static T> {
+    table.iter().find(|(n, _)| *n == name).map(|(_, p)| *p)
+}
+
+fn names<T: ?Sized>(table: &[(&str, &T)]) -> String {
+    table.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+}
+
+impl MemoryConfig {
+    pub fn selection(&self) -> &'static dyn Selection {
+        find(SELECTIONS, &self.selection).expect("validated: a known selection")
+    }
+
+    pub fn forgetting(&self) -> &'static dyn Forgetting {
+        find(FORGETTINGS, &self.forget).expect("validated: a known forgetting policy")
+    }
+
+    /// Whether the policies describe clouds (and so need an embedder and model time).
+    pub fn embeds(&self) -> bool {
+        self.selection().embeds() || self.forgetting().embeds()
+    }
+
+    /// Refuses a policy name no file registers, listing those that exist.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if find(SELECTIONS, &self.selection).is_none() {
+            return Err(format!(
+                "training.memory.selection = \"{}\" is not a selection policy ({})",
+                self.selection,
+                names(SELECTIONS)
+            ));
+        }
+        if find(FORGETTINGS, &self.forget).is_none() {
+            return Err(format!(
+                "training.memory.forget = \"{}\" is not a forgetting policy ({})",
+                self.forget,
+                names(FORGETTINGS)
+            ));
+        }
+        Ok(())
+    }
+}
 
 /// One remembered pair: scan indices into the training set of environment `environment`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -72,11 +259,6 @@ impl MemoryBank {
         }
     }
 
-    /// Whether the policy describes clouds (and so needs an embedder and model time).
-    pub fn embeds(policy: &MemoryConfig) -> bool {
-        policy.selection == Selection::Greedy || policy.forget == Forget::Greedy
-    }
-
     pub fn len(&self) -> usize {
         self.pairs.len()
     }
@@ -108,129 +290,52 @@ impl MemoryBank {
         tuples: &Tuples,
         policy: &MemoryConfig,
         embed: &mut dyn Embed,
-        rng: &mut impl Rng,
+        rng: &mut dyn RngCore,
     ) {
+        let (selection, forgetting) = (policy.selection(), policy.forgetting());
         self.pairs.retain(|p| p.environment != environment);
         let mut anchors: Vec<usize> = (0..tuples.len())
             .filter(|&i| !tuples.positives[i].is_empty())
             .collect();
-        if policy.selection != Selection::Greedy {
-            anchors.shuffle(rng);
-        }
-        let targets = self.targets(environment, anchors.len(), policy.selection);
+        selection.order(&mut anchors, rng);
+        let targets = selection.shares(self, environment, anchors.len());
         let share = targets[environment];
-        let mut keep = match policy.forget {
-            Forget::Random => vec![],
-            Forget::Greedy => self.rescore(embed),
-        };
+        let mut keep = forgetting.scores(self, embed);
         while self.pairs.len() + share > self.capacity {
             let counts = self.composition();
             let from = (0..counts.len())
                 .max_by_key(|&e| (counts[e] as i64 - targets[e] as i64, std::cmp::Reverse(e)))
                 .expect("a full bank holds pairs");
-            let held = self.held_by(from);
-            let evict = match policy.forget {
-                Forget::Random => held[rng.gen_range(0..held.len())],
-                Forget::Greedy => *held
-                    .iter()
-                    .min_by(|&&a, &&b| keep[a].total_cmp(&keep[b]).then(a.cmp(&b)))
-                    .expect("the environment holds pairs"),
-            };
+            let evict = forgetting.evict(&self.held_by(from), &keep, rng);
             self.pairs.remove(evict);
             if !keep.is_empty() {
                 keep.remove(evict);
             }
         }
-        if policy.forget == Forget::Random {
+        if keep.is_empty() {
             keep = self.pairs.iter().map(|p| p.score.unwrap_or(0.0)).collect();
         }
         self.renormalise(&keep);
-        match policy.selection {
-            Selection::Balanced | Selection::Random => {
-                for &a in &anchors[..share] {
-                    let positives = &tuples.positives[a];
-                    self.pairs.push(MemoryPair {
-                        environment,
-                        anchor: a,
-                        positive: positives[rng.gen_range(0..positives.len())] as usize,
-                        score: None,
-                    });
-                }
-            }
-            Selection::Greedy => {
-                let all: Vec<usize> = (0..tuples.len()).collect();
-                let plain = embed.embed(environment, &all, false);
-                let augmented = embed.embed(environment, &all, true);
-                let positions = embed.positions(environment);
-                let memory = self.anchor_descriptors(embed, false);
-                let views = Views {
-                    plain: &plain,
-                    augmented: &augmented,
-                    positions: &positions,
-                };
-                let chosen = greedy_memory::select(
-                    &views,
-                    tuples,
-                    &anchors,
-                    share,
-                    &memory,
-                    policy.memory_similarity,
-                    rng,
-                );
-                self.pairs.extend(chosen.into_iter().map(|c| MemoryPair {
-                    environment,
-                    anchor: c.anchor,
-                    positive: c.positive,
-                    score: Some(c.score),
-                }));
-            }
-        }
-    }
-
-    /// Each environment's share after `environment` (with `anchors` usable anchors) joins:
-    /// equal shares, or shares in proportion to the anchors seen (largest remainder).
-    fn targets(&mut self, environment: usize, anchors: usize, selection: Selection) -> Vec<usize> {
-        let counts = self.composition();
-        let n = counts.len().max(environment + 1);
-        if selection != Selection::Random {
-            let environments = counts.iter().filter(|&&c| c > 0).count() + 1;
-            let share = (self.capacity / environments).min(anchors);
-            // Old environments give way from the most represented; only the new share is fixed.
-            let mut t = vec![0; n];
-            t[environment] = share;
-            return t;
-        }
-        self.seen.resize(n, 0);
-        self.seen[environment] = anchors;
-        let total: usize = self.seen.iter().sum();
-        let exact: Vec<f64> = self
-            .seen
-            .iter()
-            .map(|&s| self.capacity as f64 * s as f64 / total.max(1) as f64)
-            .collect();
-        let mut t: Vec<usize> = exact.iter().map(|v| v.floor() as usize).collect();
-        let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by(|&a, &b| {
-            (exact[b] - exact[b].floor())
-                .total_cmp(&(exact[a] - exact[a].floor()))
-                .then(a.cmp(&b))
-        });
-        let left = self.capacity.min(total) - t.iter().sum::<usize>();
-        for &e in order.iter().take(left) {
-            t[e] += 1;
-        }
-        t.iter().zip(&self.seen).map(|(&t, &s)| t.min(s)).collect()
+        let intake = Intake {
+            environment,
+            tuples,
+            anchors: &anchors,
+            share,
+            config: policy,
+        };
+        let chosen = selection.choose(self, &intake, embed, rng);
+        self.pairs.extend(chosen);
     }
 
     /// Bank positions of the pairs environment `e` holds.
-    fn held_by(&self, e: usize) -> Vec<usize> {
+    pub fn held_by(&self, e: usize) -> Vec<usize> {
         (0..self.pairs.len())
             .filter(|&i| self.pairs[i].environment == e)
             .collect()
     }
 
     /// Descriptors of every held pair's anchor (plain or augmented), in bank order.
-    fn anchor_descriptors(&self, embed: &mut dyn Embed, augmented: bool) -> Vec<Vec<f32>> {
+    pub fn anchor_descriptors(&self, embed: &mut dyn Embed, augmented: bool) -> Vec<Vec<f32>> {
         let mut out = vec![vec![]; self.pairs.len()];
         for e in 0..self.composition().len() {
             let idx = self.held_by(e);
@@ -244,26 +349,6 @@ impl MemoryBank {
             }
         }
         out
-    }
-
-    /// Keep scores of every held pair under the new model (greedy forgetting), per environment.
-    fn rescore(&self, embed: &mut dyn Embed) -> Vec<f64> {
-        let plain = self.anchor_descriptors(embed, false);
-        let augmented = self.anchor_descriptors(embed, true);
-        let mut keep = vec![0.0; self.pairs.len()];
-        for e in 0..self.composition().len() {
-            let idx = self.held_by(e);
-            let stored: Vec<f64> = idx
-                .iter()
-                .map(|&i| self.pairs[i].score.unwrap_or(1.0 / idx.len() as f64))
-                .collect();
-            let pick = |d: &[Vec<f32>]| idx.iter().map(|&i| d[i].clone()).collect::<Vec<_>>();
-            let scores = greedy_memory::keep_scores(&pick(&plain), &pick(&augmented), &stored);
-            for (&i, s) in idx.iter().zip(scores) {
-                keep[i] = s;
-            }
-        }
-        keep
     }
 
     /// Stores the kept pairs' scores, normalised to sum 1 within each environment (pairs of an
@@ -292,7 +377,6 @@ impl MemoryBank {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::config::MemoryConfig;
     use rand::SeedableRng;
 
     fn balanced() -> MemoryConfig {
@@ -352,10 +436,10 @@ mod tests {
         }
     }
 
-    fn policy(selection: Selection, forget: Forget) -> MemoryConfig {
+    fn policy(selection: &str, forget: &str) -> MemoryConfig {
         MemoryConfig {
-            selection,
-            forget,
+            selection: selection.into(),
+            forget: forget.into(),
             ..MemoryConfig::default()
         }
     }
@@ -364,7 +448,7 @@ mod tests {
     fn random_selection_shares_follow_the_anchors_seen() {
         let mut bank = MemoryBank::new(256);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let p = policy(Selection::Random, Forget::Random);
+        let p = policy("random", "random");
         bank.refresh(0, &line(400), &p, &mut NoEmbedding, &mut rng);
         assert_eq!(bank.composition(), vec![256]);
         bank.refresh(1, &line(40), &p, &mut NoEmbedding, &mut rng);
@@ -379,8 +463,8 @@ mod tests {
 
     #[test]
     fn every_policy_pair_fills_the_bank_with_valid_pairs_deterministically() {
-        for selection in [Selection::Balanced, Selection::Random, Selection::Greedy] {
-            for forget in [Forget::Random, Forget::Greedy] {
+        for (selection, _) in SELECTIONS {
+            for (forget, _) in FORGETTINGS {
                 let p = policy(selection, forget);
                 let run = || {
                     let mut bank = MemoryBank::new(64);
@@ -405,7 +489,7 @@ mod tests {
                     .map(|p| (p.environment, p.anchor))
                     .collect();
                 assert_eq!(anchors.len(), bank.len(), "{p:?}: an anchor twice");
-                if MemoryBank::embeds(&p) {
+                if p.embeds() {
                     for env in 0..3 {
                         let scores: Vec<f64> = bank
                             .pairs
@@ -426,7 +510,7 @@ mod tests {
     fn greedy_selection_spreads_over_the_clusters_and_prefers_uncertain_scans() {
         let mut bank = MemoryBank::new(40);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let p = policy(Selection::Greedy, Forget::Random);
+        let p = policy("greedy", "random");
         bank.refresh(0, &line(400), &p, &mut Toy, &mut rng);
         // 8 clusters along a 1.6 km line: the pick covers the whole line, not one stretch.
         let mut xs: Vec<usize> = bank.pairs.iter().map(|p| p.anchor).collect();
@@ -473,10 +557,10 @@ mod tests {
                 score: None,
             })
             .collect();
-        let keep = bank.rescore(&mut Places);
+        let keep = greedy::Greedy.scores(&bank, &mut Places);
         assert!((keep.iter().sum::<f64>() - 1.0).abs() < 1e-9);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let p = policy(Selection::Balanced, Forget::Greedy);
+        let p = policy("balanced", "greedy");
         bank.refresh(1, &line(400), &p, &mut Places, &mut rng);
         assert_eq!(bank.composition(), vec![32, 32]);
         let mut kept: Vec<usize> = bank
