@@ -8,13 +8,12 @@ use burn::module::Module;
 use burn::tensor::Device;
 use ccl::data::environment::{load_all, HeldOut, LoadParts};
 use ccl::data::protocol::Protocol;
-use ccl::data::tuples::Tuples;
 use ccl::eval::learned::evaluate_held_out;
 use ccl::learn::config::TrainingConfig;
-use ccl::learn::dataset::TrainingSet;
 use ccl::learn::learner::{init_backbone, ContinualLearner};
 use ccl::learn::memory::MemoryBank;
 use ccl::learn::strategy::method;
+use ccl::learn::stream::Stream;
 use ccl::model::{backbone, encoder::Encoder};
 use ccl::sim::{generate, GenerateOptions, Preset, Realism};
 use std::path::Path;
@@ -45,13 +44,7 @@ pub fn run(data: &Path) -> ccl::Result<Vec<f64>> {
     }
     let protocol = Protocol::load(&data.join("protocol.toml"))?;
     let envs = load_all(&protocol, LoadParts::ALL)?;
-    let tuples: Vec<Tuples> = envs
-        .iter()
-        .map(|e| {
-            let positions = e.training.positions();
-            Tuples::build(&positions, e.spec.positive_m, e.spec.non_negative_m())
-        })
-        .collect();
+    let stream = Stream::new(&envs);
 
     // The learner: a backbone from the registry, CCL's parts, the settings above.
     let device = Device::flex().autodiff();
@@ -66,7 +59,7 @@ pub fn run(data: &Path) -> ccl::Result<Vec<f64>> {
     let mut learner = ContinualLearner::new(student, strategy, config, entry.points, &device);
 
     // One step: the first environment's training pairs (no memory yet), then its recall.
-    let set = TrainingSet::continual(&envs, &tuples, 0, &MemoryBank::new(64));
+    let set = stream.training_set(0, &MemoryBank::new(64));
     let log = learner.train_step(&set, 0, 1, true)?;
     println!(
         "trained on {} in {:.1} s, final loss {:.3}",

@@ -418,14 +418,21 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
 fn unsupported_variants_and_bad_keys_are_refused() {
     for (variant, expected) in [
         (
-            "name = \"x\"\nmemory = \"replay\"\ndistillation = \"structure-aware\"\nselection = \"clever\"",
-            "unknown variant `clever`",
+            "name = \"x\"\nmemory = \"replay\"\ndistillation = \"structure-aware\"\n[variant.training.memory]\nselection = \"clever\"",
+            "selection = \"clever\" is not a selection policy (balanced, random, greedy, herding)",
         ),
         (
-            "name = \"x\"\nmemory = \"replay\"\ndistillation = \"structure-aware\"\nforget = \"oldest\"",
-            "unknown variant `oldest`",
+            "name = \"x\"\nmemory = \"replay\"\ndistillation = \"structure-aware\"\n[variant.training.memory]\nforget = \"oldest\"",
+            "forget = \"oldest\" is not a forgetting policy (random, greedy)",
         ),
-        ("name = \"x\"\nselection = \"greedy\"", "memory = \"none\""),
+        (
+            "name = \"x\"\n[variant.training.memory]\nselection = \"greedy\"",
+            "memory = \"none\"",
+        ),
+        (
+            "name = \"x\"\nmomentum = 0.9",
+            "unknown field `momentum`",
+        ),
         ("name = \"x\"\nprompt = \"three-stage\"", "unknown variant `three-stage`"),
         (
             "name = \"x\"\nprompt = \"two-stage\"\njoint = true",
@@ -484,14 +491,14 @@ fn unsupported_variants_and_bad_keys_are_refused() {
         (
             base.replace(
                 "distillation = \"distribution\"",
-                "distillation = \"distribution\"\nmomentum = 1.5",
+                "distillation = \"distribution\"\n[variant.training.contrastive]\nmomentum = 1.5",
             ),
             "variant `e`: training.contrastive.momentum must lie in [0, 1]",
         ),
         (
             base.replace(
                 "distillation = \"distribution\"",
-                "distillation = \"distribution\"\ncontinual_negatives = 4",
+                "distillation = \"distribution\"\n[variant.training.contrastive]\ncontinual_negatives = 4",
             ),
             "variant `e`: training.contrastive.continual_negatives = 4 is below the batch",
         ),
@@ -840,4 +847,46 @@ fn a_calibration_measures_every_environment_of_a_cell() {
         e.contains("both.toml") && e.contains("`calibration`"),
         "{e}"
     );
+}
+
+/// The committed smoke results are found by this code as it is: run into a copy of them, the
+/// smoke experiment trains nothing and leaves the same table (fingerprints, cell names and
+/// resolved configurations have not drifted).
+#[test]
+fn the_committed_smoke_results_are_found_and_nothing_is_retrained() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let committed = root.join("results/smoke");
+    let tmp = tempfile::tempdir().unwrap();
+    let copy = tmp.path().join("smoke");
+    copy_dir(&committed, &copy);
+    let before = std::fs::read_to_string(copy.join("log.txt")).unwrap();
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
+    let mut opts = options(tmp.path(), "smoke");
+    // The benchmark where the committed results were made: data/smoke of the repository.
+    opts.data_root = PathBuf::from("data");
+    let (_, cells) = run(&smoke_experiment(), &opts).unwrap();
+    assert_eq!(cells.len(), 4);
+    let log = std::fs::read_to_string(copy.join("log.txt")).unwrap();
+    let added = &log[before.len()..];
+    assert!(
+        !added.contains("trained in"),
+        "a committed cell was retrained:\n{added}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(copy.join("table.md")).unwrap(),
+        std::fs::read_to_string(committed.join("table.md")).unwrap()
+    );
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.path().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
 }

@@ -10,21 +10,18 @@ use super::shard::Shard;
 use crate::backend::BackendKind;
 use crate::data::environment::{load_all, Environment, HeldOut, LoadParts};
 use crate::data::protocol::Protocol;
-use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
 use crate::eval::learned::evaluate_held_out;
 use crate::eval::metrics::JOINT;
 use crate::fsutil::{write_atomic, FolderLock};
-use crate::learn::dataset::TrainingSet;
-use crate::learn::embedder::ModelEmbedder;
 use crate::learn::learner::{init_backbone, ContinualLearner, TrainLog};
 use crate::learn::memory::MemoryBank;
 use crate::learn::strategy::Memory;
+use crate::learn::stream::Stream;
 use crate::model::encoder::Encoder;
 use crate::model::encoder::PROJECTION_DIM;
 use crate::model::head::ProjectionHead;
 use crate::model::{backbone, checkpoint, DESCRIPTOR_DIM};
-use crate::rng::stream;
 use crate::sim::{generate, GenerateOptions, Preset};
 use burn::module::Module;
 use burn::tensor::Device;
@@ -263,16 +260,7 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
             log.line(&w);
         }
     }
-    let tuples: Vec<Tuples> = envs
-        .iter()
-        .map(|e| {
-            Tuples::build(
-                &e.training.positions(),
-                e.spec.positive_m,
-                e.spec.non_negative_m(),
-            )
-        })
-        .collect();
+    let stream = Stream::new(&envs);
     log.line(&format!(
         "experiment {} on {} ({} environments), backend {}",
         exp.name,
@@ -319,7 +307,7 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         trained_on: on.clone(),
                         envs: &envs,
                         split,
-                        tuples: &tuples,
+                        stream: &stream,
                         device: &device,
                         train_device: &train_device,
                         dir: out.join("cells").join(&cell),
@@ -474,7 +462,8 @@ struct CellContext<'a> {
     envs: &'a [Environment],
     /// What the cell is scored on: the test sets, or (a sweep) the validation split.
     split: HeldOut,
-    tuples: &'a [Tuples],
+    /// The environments in order, with their training tuples.
+    stream: &'a Stream<'a>,
     device: &'a Device,
     train_device: &'a Device,
     dir: PathBuf,
@@ -725,23 +714,16 @@ fn refresh_memory(
     if c.variant.strategy().memory == Memory::None {
         return Ok(0.0);
     }
-    let start = Instant::now();
-    let mut embedder = ModelEmbedder {
-        model,
-        envs: c.envs,
-        points: backbone(c.backbone)?.points,
-        batch: c.exp.eval_batch,
-        device: c.device,
-        rng: stream(c.seed, &[k as u64, 6]),
-    };
-    memory.refresh(
+    let seconds = c.stream.refresh_memory(
         k,
-        &c.tuples[k],
+        model,
+        backbone(c.backbone)?.points,
+        c.exp.eval_batch,
+        c.device,
         &c.training.memory,
-        &mut embedder,
-        &mut stream(c.seed, &[k as u64, 5]),
+        c.seed,
+        memory,
     );
-    let seconds = start.elapsed().as_secs_f64();
     let path = step_files(&c.dir, k).memory;
     memory.save(&path)?;
     *memory = MemoryBank::load(&path)?;
@@ -869,13 +851,13 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
     );
     for (k, step_name) in steps.iter().enumerate().skip(records.len()) {
         let set = if strategy.joint {
-            TrainingSet::joint(c.envs, c.tuples)
+            c.stream.joint()
         } else if let Some(on) = &c.trained_on {
             // One environment alone, as if it came first.
             let e = c.envs.iter().position(|e| &e.spec.name == on);
-            TrainingSet::continual(c.envs, c.tuples, e.unwrap_or(0), &memory)
+            c.stream.training_set(e.unwrap_or(0), &memory)
         } else {
-            TrainingSet::continual(c.envs, c.tuples, k, &memory)
+            c.stream.training_set(k, &memory)
         };
         let train_log = if c.trained_on.as_deref() == Some(UNTRAINED) {
             TrainLog::default()

@@ -17,4 +17,5 @@ pub mod pairs;
 pub mod pool;
 pub mod recalibrate;
 pub mod strategy;
+pub mod stream;
 pub mod triplet;
