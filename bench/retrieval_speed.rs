@@ -11,7 +11,7 @@ fn main() {
     let mut state = 1u64;
     let data: Vec<f32> = (0..(db + q) * dim)
         .map(|_| {
-            state = ccl::sim::rng::mix(state);
+            state = ccl::rng::mix(state);
             (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
         })
         .collect();

@@ -9,7 +9,7 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use ccl::backend::BackendKind;
 use ccl::ops::sparse::kernel_map::MapKind;
 use ccl::ops::sparse::{quantize, sparse_conv, sparse_conv_transpose, SparseTensor};
-use ccl::sim::rng::stream;
+use ccl::rng::stream;
 use std::time::Instant;
 
 #[global_allocator]
