@@ -7,6 +7,7 @@
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use ccl::backend::BackendKind;
+use ccl::model::Network;
 use ccl::ops::sparse::kernel_map::MapKind;
 use ccl::ops::sparse::{quantize, sparse_conv, sparse_conv_transpose, SparseTensor};
 use ccl::rng::stream;

@@ -16,6 +16,7 @@ use crate::learn::learner::{init_backbone, ContinualLearner};
 use crate::learn::strategy::{method, Memory, Strategy};
 use crate::model::backbone;
 use crate::model::encoder::Encoder;
+use crate::model::Network;
 use crate::ops::sparse::quantize;
 use crate::profile::{self, Profile};
 use crate::rng::stream;

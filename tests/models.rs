@@ -16,7 +16,7 @@ use ccl::learn::triplet::batch_hard_triplet;
 use ccl::model::encoder::Encoder;
 use ccl::model::pointnet::TNet;
 use ccl::model::pointnetvlad::PointNetVladConfig;
-use ccl::model::{backbone, checkpoint, head::ProjectionHead, Backbone};
+use ccl::model::{backbone, checkpoint, head::ProjectionHead, Backbone, Network};
 use common::{backends, matrix, toy_scans, vector_case};
 use rand::{Rng, SeedableRng};
 

@@ -9,6 +9,7 @@ use burn::tensor::module::{conv3d, conv_transpose3d};
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use ccl::backend::BackendKind;
+use ccl::model::Network;
 use ccl::model::{backbone, checkpoint};
 use ccl::ops::sparse::kernel_map::offsets;
 use ccl::ops::sparse::{

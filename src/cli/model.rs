@@ -29,7 +29,7 @@ impl Command {
             }
             Command::List => {
                 let width = REGISTRY.iter().map(|e| e.name.len()).max().unwrap_or(0);
-                for e in REGISTRY {
+                for e in REGISTRY.iter() {
                     println!("{:<width$} {}", e.name, e.description);
                 }
             }

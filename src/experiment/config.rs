@@ -5,6 +5,7 @@ use crate::error::{Error, IoContext, Result};
 use crate::learn::config::{is_default, TrainingConfig};
 use crate::learn::strategy::Prompting;
 pub use crate::learn::strategy::{Distillation, Memory, Objective, Strategy};
+use crate::model::Network;
 use crate::sim::Preset;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

@@ -28,6 +28,7 @@ use crate::error::{Error, Result};
 use crate::model::encoder::Encoder;
 use crate::model::input::to_tensor;
 use crate::model::prompt::Prompt;
+use crate::model::Network;
 use crate::model::{Backbone, BackboneEntry};
 use crate::profile;
 use crate::rng::stream;

@@ -6,6 +6,7 @@ use super::prompt::Prompt;
 use super::{backbone, Backbone};
 use crate::error::{Error, IoContext, Result};
 use crate::fsutil::write_atomic;
+use crate::model::Network;
 use burn::module::Module;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};

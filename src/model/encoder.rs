@@ -4,6 +4,7 @@
 
 use super::head::ProjectionHead;
 use super::prompt::Prompt;
+use super::Network;
 use super::{Backbone, Descriptor, DESCRIPTOR_DIM};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};

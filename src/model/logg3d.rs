@@ -7,6 +7,7 @@
 //! stem (two 3³ convs) → four down stages [2³ stride-2 conv → two residual blocks] →
 //! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
 
+use super::{BackboneEntry, Network};
 use super::basic_block::{norm, ResidualBlock};
 use crate::ops::sparse::{
     linear_rows, max_per_cloud, voxelize_prompted, SparseConv3d, SparseConvTranspose3d,
@@ -139,14 +140,25 @@ impl LoGG3dConfig {
     }
 }
 
-impl LoGG3d {
-    /// Clouds [B, N, 3] (normalised) → descriptors [B, 256].
-    pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
-        self.forward_with_prompt(clouds, None)
-    }
+/// The configurations this network registers.
+pub const CONFIGS: &[BackboneEntry] = &[
+    BackboneEntry {
+        name: "logg3d",
+        description: "LoGG3D-Net as CCL uses it: sparse U-Net, widths ×0.64, per-point head, global max pool",
+        points: 4096,
+        build: |d| LoGG3dConfig::ccl().init(d).into(),
+    },
+    BackboneEntry {
+        name: "logg3d-small",
+        description: "demo-size LoGG3D-Net: 1024 points in voxels of 0.02, the same network",
+        points: 1024,
+        build: |d| LoGG3dConfig::demo().init(d).into(),
+    },
+];
 
+impl Network for LoGG3d {
     /// The input seam: as MinkLoc3D's, a prompt [B, N, 1] enters each voxel's feature.
-    pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
+    fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
         let x = voxelize_prompted(clouds, self.voxel, prompt);
         let x = self.stem.iter().fold(x, |x, b| b.forward(&x)); // stride 1, 20
         let mut skips = vec![x.clone()];
@@ -163,5 +175,13 @@ impl LoGG3d {
         }
         let per_point = x.map_features(|f| linear_rows(&self.head, f)); // [M, 256]
         max_per_cloud(&per_point) // [B, 256]
+    }
+
+    fn prompt_width(&self) -> Option<usize> {
+        Some(1)
+    }
+
+    fn voxel(&self) -> Option<f32> {
+        Some(self.voxel)
     }
 }

@@ -5,6 +5,7 @@
 //! BasicBlock] (widths 32, 64, 64; strides 2, 4, 8) → 1×1 conv to 256 at stride 8 →
 //! 2³ transposed conv to stride 4 + 1×1 conv of the stride-4 features → GeM → 256-d.
 
+use super::{BackboneEntry, Network};
 use super::basic_block::{norm, ResidualBlock};
 use crate::ops::sparse::{voxelize_prompted, Gem, SparseConv3d, SparseConvTranspose3d};
 use burn::module::Module;
@@ -82,15 +83,26 @@ impl MinkLoc3dConfig {
     }
 }
 
-impl MinkLoc3d {
-    /// Clouds [B, N, 3] (normalised) → descriptors [B, 256].
-    pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
-        self.forward_with_prompt(clouds, None)
-    }
+/// The configurations this network registers.
+pub const CONFIGS: &[BackboneEntry] = &[
+    BackboneEntry {
+        name: "minkloc3d",
+        description: "MinkLoc3D as published: voxels of 0.01, conv0 5³, widths 32-64-64, one top-down step, GeM",
+        points: 4096,
+        build: |d| MinkLoc3dConfig::paper().init(d).into(),
+    },
+    BackboneEntry {
+        name: "minkloc3d-small",
+        description: "demo-size MinkLoc3D: 1024 points in voxels of 0.02 (the published density per voxel), the same network",
+        points: 1024,
+        build: |d| MinkLoc3dConfig::demo().init(d).into(),
+    },
+];
 
+impl Network for MinkLoc3d {
     /// The input seam: a prompt [B, N, 1] enters each voxel's feature (1 + the prompt of its
     /// first point).
-    pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
+    fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
         let x = voxelize_prompted(clouds, self.voxel, prompt);
         let mut x = norm(&self.bn0, self.conv0.forward(&x), true); // stride 1, 32
         let mut pyramid = vec![];
@@ -103,5 +115,13 @@ impl MinkLoc3d {
         let lateral = self.lateral.forward(&pyramid[pyramid.len() - 2]); // stride 4, 256
         let fused = up.map_features(|f| f + lateral.features);
         self.pool.forward(&fused) // [B, 256]
+    }
+
+    fn prompt_width(&self) -> Option<usize> {
+        Some(1)
+    }
+
+    fn voxel(&self) -> Option<f32> {
+        Some(self.voxel)
     }
 }

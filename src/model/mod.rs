@@ -1,20 +1,17 @@
 //! Backbones (a batch of clouds in, a 256-d descriptor out), the projection head, and the
 //! registry that finds a backbone by name.
 //!
-//! Adding a backbone is one file with a `#[derive(Module)]` struct that has
-//! `forward(&self, clouds: Tensor<3>) -> Tensor<2>`, one variant in [`backbones!`] and one row
-//! in [`REGISTRY`]. Everything else (training, experiments, bench, summary) finds it by name.
+//! Adding a backbone is one file, with a `#[derive(Module)]` struct implementing [`Network`]
+//! and its `CONFIGS` (the names it registers), and one line in [`backbones!`]. Everything else
+//! (training, experiments, bench, summary) finds it by name.
 
 pub mod basic_block;
 pub mod checkpoint;
 pub mod encoder;
 pub mod head;
 pub mod input;
-pub mod logg3d;
-pub mod minkloc3d;
 pub mod netvlad;
 pub mod pointnet;
-pub mod pointnetvlad;
 pub mod prompt;
 pub mod summary;
 
@@ -22,62 +19,89 @@ use crate::error::{Error, Result};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
-/// Declares the [`Backbone`] enum and its dispatch from `Variant(Type)` pairs.
+/// What a network file implements to be a backbone: clouds [B, N, 3] in, 256-d descriptors
+/// out, and whether a prompt has a seam to enter (LifelongPR's), and whether it is sparse.
+pub trait Network {
+    /// Clouds [B, N, 3] → descriptors [B, 256].
+    fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
+        self.forward_with_prompt(clouds, None)
+    }
+
+    /// [`Network::forward`] with a prompt [B, N, `prompt_width`] added at the input seam.
+    fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2>;
+
+    /// Values per point a prompt adds at the seam; `None` registers no seam (a prompted
+    /// variant on the backbone is then refused).
+    fn prompt_width(&self) -> Option<usize>;
+
+    /// The voxel size of a sparse-convolution backbone (normalised units).
+    fn voxel(&self) -> Option<f32> {
+        None
+    }
+}
+
+/// Declares the backbones: each `module::Type` line is a network file whose `Type`
+/// implements [`Network`] and whose `CONFIGS` are its registered configurations. The enum
+/// [`Backbone`], its dispatch and [`REGISTRY`] follow from the list.
 macro_rules! backbones {
-    ($($variant:ident($ty:ty)),* $(,)?) => {
+    ($($module:ident :: $ty:ident),* $(,)?) => {
+        $(pub mod $module;)*
+
         /// Any registered backbone. One is held per model, so the size of the largest
         /// variant does not matter.
         #[derive(Module, Debug)]
         #[allow(clippy::large_enum_variant)]
         pub enum Backbone {
-            $($variant($ty)),*
+            $($ty($module::$ty)),*
         }
 
-        impl Backbone {
-            /// Clouds [B, N, 3] → descriptors [B, 256].
-            pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
+        $(impl From<$module::$ty> for Backbone {
+            fn from(m: $module::$ty) -> Backbone {
+                Backbone::$ty(m)
+            }
+        })*
+
+        impl Network for Backbone {
+            fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
                 match self {
-                    $(Backbone::$variant(m) => m.forward(clouds)),*
+                    $(Backbone::$ty(m) => m.forward(clouds)),*
                 }
             }
 
-            /// [`Backbone::forward`] with a prompt [B, N, `prompt_width`] added at the
-            /// backbone's input seam.
-            pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
+            fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
                 match self {
-                    $(Backbone::$variant(m) => m.forward_with_prompt(clouds, prompt)),*
+                    $(Backbone::$ty(m) => m.forward_with_prompt(clouds, prompt)),*
+                }
+            }
+
+            fn prompt_width(&self) -> Option<usize> {
+                match self {
+                    $(Backbone::$ty(m) => m.prompt_width()),*
+                }
+            }
+
+            fn voxel(&self) -> Option<f32> {
+                match self {
+                    $(Backbone::$ty(m) => m.voxel()),*
                 }
             }
         }
+
+        /// Every registered configuration, by name: each network file's `CONFIGS`, in the
+        /// order of [`backbones!`].
+        pub static REGISTRY: std::sync::LazyLock<Vec<&'static BackboneEntry>> =
+            std::sync::LazyLock::new(|| {
+                let mut all = vec![];
+                $(all.extend($module::CONFIGS.iter());)*
+                all
+            });
     };
 }
 
 backbones! {
-    PointNetVlad(pointnetvlad::PointNetVlad),
-    MinkLoc3d(minkloc3d::MinkLoc3d),
-    LoGG3d(logg3d::LoGG3d),
-}
-
-impl Backbone {
-    /// The values per point a prompt adds at the backbone's input seam; None for a backbone
-    /// that has registered no seam (a prompt on it is refused). A new backbone with a seam
-    /// implements `forward_with_prompt` and says its width here.
-    pub fn prompt_width(&self) -> Option<usize> {
-        match self {
-            Backbone::PointNetVlad(_) => Some(3),
-            Backbone::MinkLoc3d(_) | Backbone::LoGG3d(_) => Some(1),
-        }
-    }
-
-    /// The voxel size of a sparse-convolution backbone (normalised units), None for point
-    /// backbones.
-    pub fn voxel(&self) -> Option<f32> {
-        match self {
-            Backbone::PointNetVlad(_) => None,
-            Backbone::MinkLoc3d(m) => Some(m.voxel),
-            Backbone::LoGG3d(m) => Some(m.voxel),
-        }
-    }
+    pointnetvlad::PointNetVlad,
+    minkloc3d::MinkLoc3d,
+    logg3d::LoGG3d,
 }
 
 /// What evaluation describes clouds with: a backbone, or an [`encoder::Encoder`] whose prompt
@@ -105,55 +129,20 @@ pub struct BackboneEntry {
     pub build: fn(&Device) -> Backbone,
 }
 
-pub const REGISTRY: &[BackboneEntry] = &[
-    BackboneEntry {
-        name: "pointnetvlad",
-        description: "PointNetVLAD as published: 4096 points, 64-64-64-128-1024, 64 clusters",
-        points: 4096,
-        build: |d| Backbone::PointNetVlad(pointnetvlad::PointNetVladConfig::paper().init(d)),
-    },
-    BackboneEntry {
-        name: "pointnetvlad-small",
-        description: "demo-size PointNetVLAD: 1024 points, 16-16-16-32-256, 16 clusters",
-        points: 1024,
-        build: |d| Backbone::PointNetVlad(pointnetvlad::PointNetVladConfig::small().init(d)),
-    },
-    BackboneEntry {
-        name: "minkloc3d",
-        description: "MinkLoc3D as published: voxels of 0.01, conv0 5³, widths 32-64-64, one top-down step, GeM",
-        points: 4096,
-        build: |d| Backbone::MinkLoc3d(minkloc3d::MinkLoc3dConfig::paper().init(d)),
-    },
-    BackboneEntry {
-        name: "minkloc3d-small",
-        description: "demo-size MinkLoc3D: 1024 points in voxels of 0.02 (the published density per voxel), the same network",
-        points: 1024,
-        build: |d| Backbone::MinkLoc3d(minkloc3d::MinkLoc3dConfig::demo().init(d)),
-    },
-    BackboneEntry {
-        name: "logg3d",
-        description: "LoGG3D-Net as CCL uses it: sparse U-Net, widths ×0.64, per-point head, global max pool",
-        points: 4096,
-        build: |d| Backbone::LoGG3d(logg3d::LoGG3dConfig::ccl().init(d)),
-    },
-    BackboneEntry {
-        name: "logg3d-small",
-        description: "demo-size LoGG3D-Net: 1024 points in voxels of 0.02, the same network",
-        points: 1024,
-        build: |d| Backbone::LoGG3d(logg3d::LoGG3dConfig::demo().init(d)),
-    },
-];
-
 /// Looks a backbone up by name; the error lists what exists.
 pub fn backbone(name: &str) -> Result<&'static BackboneEntry> {
-    REGISTRY.iter().find(|e| e.name == name).ok_or_else(|| {
-        Error::Invalid(format!(
-            "unknown backbone `{name}` (registered: {})",
-            REGISTRY
-                .iter()
-                .map(|e| e.name)
-                .collect::<Vec<_>>()
-                .join(", ")
-        ))
-    })
+    REGISTRY
+        .iter()
+        .copied()
+        .find(|e| e.name == name)
+        .ok_or_else(|| {
+            Error::Invalid(format!(
+                "unknown backbone `{name}` (registered: {})",
+                REGISTRY
+                    .iter()
+                    .map(|e| e.name)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })
 }

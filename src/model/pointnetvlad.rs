@@ -4,6 +4,7 @@
 //! feature T-Net (64×64), 64→64→128→1024, NetVLAD with 64 clusters, FC to 256, BatchNorm,
 //! context gating. ≈19.8 M parameters, ≈2.3 G multiply-adds per 4096-point cloud.
 
+use super::{BackboneEntry, Network};
 use super::netvlad::NetVlad;
 use super::pointnet::{SharedMlp, TNet};
 use burn::module::Module;
@@ -92,15 +93,26 @@ pub struct PointNetVlad {
     vlad: NetVlad,
 }
 
-impl PointNetVlad {
-    /// Clouds [B, N, 3] → descriptors [B, 256].
-    pub fn forward(&self, clouds: Tensor<3>) -> Tensor<2> {
-        self.forward_with_prompt(clouds, None)
-    }
+/// The configurations this network registers.
+pub const CONFIGS: &[BackboneEntry] = &[
+    BackboneEntry {
+        name: "pointnetvlad",
+        description: "PointNetVLAD as published: 4096 points, 64-64-64-128-1024, 64 clusters",
+        points: 4096,
+        build: |d| PointNetVladConfig::paper().init(d).into(),
+    },
+    BackboneEntry {
+        name: "pointnetvlad-small",
+        description: "demo-size PointNetVLAD: 1024 points, 16-16-16-32-256, 16 clusters",
+        points: 1024,
+        build: |d| PointNetVladConfig::small().init(d).into(),
+    },
+];
 
+impl Network for PointNetVlad {
     /// The input seam: a prompt [B, N, 3] is added to the transformed points before the first
     /// point convolution.
-    pub fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
+    fn forward_with_prompt(&self, clouds: Tensor<3>, prompt: Option<Tensor<3>>) -> Tensor<2> {
         let x = transform(&self.input_transform, clouds.swap_dims(1, 2)); // [B, 3, N]
         let x = match prompt {
             Some(p) => x + p.swap_dims(1, 2),
@@ -110,6 +122,10 @@ impl PointNetVlad {
         let x = transform(&self.feature_transform, x); // [B, 64, N]
         let x = self.mlp2.forward(x); // [B, 1024, N]
         self.vlad.forward(x) // [B, 256]
+    }
+
+    fn prompt_width(&self) -> Option<usize> {
+        Some(3)
     }
 }
 

@@ -159,6 +159,7 @@ impl Prompt {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Network;
     use burn::tensor::Distribution;
 
     #[test]

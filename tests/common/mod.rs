@@ -81,7 +81,9 @@ pub fn ccl(args: &[&str]) -> (i32, String, String) {
 /// software Vulkan driver can crash while it exits, after every check has passed: the driver's
 /// exit handlers race the GPU runtime, a global that is never dropped. A test that uses wgpu
 /// wraps its body in this, so such a crash ends a child that has already reported, not the
-/// test binary.
+/// test binary. The child tunes wgpu's kernels at cubecl's minimal autotune level: on a
+/// software Vulkan driver each candidate kernel is compiled on the CPU, and the checks compare
+/// numbers, not speed.
 pub fn isolated(name: &str, body: impl FnOnce()) {
     const CHILD: &str = "CCL_ISOLATED_TEST";
     if std::env::var_os(CHILD).is_some() {
@@ -98,6 +100,7 @@ pub fn isolated(name: &str, body: impl FnOnce()) {
     let out = std::process::Command::new(std::env::current_exe().unwrap())
         .args([name, "--exact", "--nocapture", "--test-threads=1"])
         .env(CHILD, "1")
+        .env("CUBECL_AUTOTUNE_LEVEL", "minimal")
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
