@@ -217,13 +217,21 @@ fn every_inline_ccl_command_names_a_subcommand() {
                 }
                 let mut w = rest.split_whitespace();
                 let first = w.next().unwrap_or_default();
+                // An option of `ccl` itself, or a synopsis's placeholder (`ccl COMMAND`).
+                let placeholder = |s: &str| s.chars().all(|c| c.is_ascii_uppercase() || c == '_');
+                if first.starts_with('-') || placeholder(first) {
+                    continue;
+                }
                 let Some(command) = tree.find_subcommand(first) else {
                     wrong.push(format!("{}: `{span}`", page.display()));
                     continue;
                 };
                 if command.has_subcommands() {
                     let second = w.next().unwrap_or_default();
-                    if command.find_subcommand(second).is_none() && !second.starts_with('-') {
+                    if command.find_subcommand(second).is_none()
+                        && !second.starts_with('-')
+                        && !placeholder(second)
+                    {
                         wrong.push(format!("{}: `{span}`", page.display()));
                     }
                 }
