@@ -36,6 +36,11 @@ pub fn mean_pm(v: &[f64]) -> String {
     }
 }
 
+/// "1 seed", "3 seeds": a count of seeds as a table's caption says it.
+pub fn seeds(n: usize) -> String {
+    format!("{n} seed{}", if n == 1 { "" } else { "s" })
+}
+
 #[cfg(test)]
 mod tests {
     use super::{mean_pm, mean_std, median};

@@ -24,7 +24,7 @@ use crate::plot::charts::{self, Bars, Heatmap, Lines, Scatter, Series};
 use crate::plot::tsne::{tsne, TsneOptions};
 use crate::plot::Figure;
 use crate::stats::mean_pm;
-use crate::stats::mean_std;
+use crate::stats::{mean_std, seeds};
 use burn::tensor::Device;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -198,9 +198,9 @@ fn curves_figure(exp: &Experiment, cells: &[CellResult], b: &str) -> Option<crat
     }
     Some(Figure::new(charts::lines(
         &format!(
-            "{}: over the steps, {b} (mean ± std over {} seeds)",
+            "{}: over the steps, {b} (mean ± std over {})",
             exp.name,
-            exp.seeds.len()
+            seeds(exp.seeds.len())
         ),
         "after training on",
         vec![

@@ -8,7 +8,7 @@ use super::config::{recipe_label, Experiment, Recipe};
 use crate::error::Result;
 use crate::eval::near_far::SPLIT_M;
 use crate::fsutil::write_atomic;
-use crate::stats::{mean_pm, mean_std};
+use crate::stats::{mean_pm, mean_std, seeds};
 use std::fmt::Write;
 use std::path::Path;
 
@@ -238,10 +238,10 @@ fn calibration_table(cells: &[CellResult], variant: &str, backbone: &str) -> Opt
         .collect();
     let first = group.first()?;
     let mut s = format!(
-        "## Calibration, {variant} / {backbone} ({} seeds, validation split)\n\n\
+        "## Calibration, {variant} / {backbone} ({}, validation split)\n\n\
          | environment | frozen | trained | trained − frozen | near / far (trained) | near / far (frozen) | after the next step | loss | BatchNorm re-estimated | loss from statistics |\n\
          |---|---|---|---|---|---|---|---|---|---|\n",
-        group.len()
+        seeds(group.len())
     );
     let n = first.calibration.len();
     let of = |k: usize, f: &dyn Fn(&CalibrationRow) -> Option<f64>| -> Vec<f64> {

@@ -3,7 +3,7 @@
 //! model; and the figures that say how large the domain gaps are.
 
 use super::cell::{CellResult, UNTRAINED};
-use crate::stats::{mean_std, median};
+use crate::stats::{mean_std, median, seeds};
 use std::fmt::Write as _;
 
 /// Mean and spread over seeds of R@1(trained on row, tested on column).
@@ -125,8 +125,8 @@ impl TransferMatrix {
     /// The matrix and its summary as Markdown.
     pub fn markdown(&self, title: &str) -> String {
         let mut s = format!(
-            "### {title}: Recall@1 (%), row trained on, column tested on (mean ± std over {} seeds)\n\n| trained on \\ tested on | {} |\n|---|{}\n",
-            self.seeds,
+            "### {title}: Recall@1 (%), row trained on, column tested on (mean ± std over {})\n\n| trained on \\ tested on | {} |\n|---|{}\n",
+            seeds(self.seeds),
             self.columns.join(" | "),
             "---|".repeat(self.columns.len())
         );

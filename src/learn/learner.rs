@@ -12,18 +12,16 @@
 //!   ([`super::distill`]).
 //!
 //! Switched to the triplet objective with replay and structure-aware KD it is InCloud; with
-//! nothing but the triplet objective it is fine-tuning.
+//! nothing but the triplet objective it is fine-tuning. Each loss term is one file of
+//! [`super::loss`]; this file owns the loop around them.
 
-use super::config::{KdWeighting, TrainingConfig};
-use super::contrastive::{info_nce, l2_normalize};
+use super::config::TrainingConfig;
 use super::dataset::TrainingSet;
-use super::distill::{distribution_kd, structure_aware_kd};
 use super::input::{prepare_in_background, PreparedBatch};
-use super::momentum::momentum_update;
-use super::pairs::{batch_masks, epoch_batches, with_memory};
-use super::pool::FeaturePool;
-use super::strategy::{Distillation, Memory, Objective, Prompting, Strategy};
-use super::triplet::{batch_hard_triplet, mask_tensor};
+use super::loss::{self, StepStart};
+use super::pairs::{epoch_batches, with_memory};
+use super::step::{BatchForward, StepState};
+use super::strategy::{Distillation, Memory, Prompting, Strategy};
 use crate::error::{Error, Result};
 use crate::model::encoder::Encoder;
 use crate::model::input::to_tensor;
@@ -34,10 +32,9 @@ use crate::profile;
 use crate::rng::stream;
 use burn::module::Module;
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::RngCore;
-use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
 
 /// What a step of training did.
@@ -77,18 +74,6 @@ pub struct ContinualLearner {
     pub device: Device,
     /// The trained model.
     pub student: Encoder,
-}
-
-/// What lives for one step only: the frozen teacher, the key encoder and the feature pool.
-pub struct StepState {
-    /// The model as the previous step left it, in evaluation mode on a plain device.
-    pub teacher: Option<Encoder>,
-    /// The momentum encoder, in evaluation mode on a plain device.
-    pub key: Option<Encoder>,
-    pub pool: Option<FeaturePool>,
-    /// λ's ratio: memory clouds per current cloud.
-    memory_ratio: f64,
-    draws: ChaCha8Rng,
 }
 
 /// Which parameters a stage updates.
@@ -191,21 +176,14 @@ impl ContinualLearner {
         let plain = self.plain();
         let teacher =
             (step > 0 && s.distillation != Distillation::None).then(|| self.student.valid());
-        let (key, pool) = if s.objective == Objective::Contrastive {
-            let key = self.student.valid();
-            let pool = if step == 0 {
-                FeaturePool::random(
-                    set.len(),
-                    key.projection_dim(),
-                    &mut stream(seed, &[step as u64, 4]),
-                )
-            } else {
-                FeaturePool::from_keys(&key, set, self.points, 64, &plain)
-            };
-            (Some(key), Some(pool))
-        } else {
-            (None, None)
-        };
+        let (key, pool) = loss::objective(s.objective).begin(&StepStart {
+            student: &self.student,
+            set,
+            step,
+            seed,
+            points: self.points,
+            plain: &plain,
+        });
         StepState {
             teacher,
             key,
@@ -405,15 +383,9 @@ impl ContinualLearner {
 
     /// λ at `epoch` of `epochs`.
     fn kd_weight(&self, state: &StepState, epoch: usize, epochs: usize) -> f64 {
-        let kd = &self.config.distillation;
-        match self.strategy.distillation {
-            Distillation::None => 0.0,
-            Distillation::StructureAware => kd.structure_weight * kd.sigmoid(epoch, epochs),
-            Distillation::Distribution => match kd.weighting {
-                KdWeighting::Ratio => state.memory_ratio,
-                KdWeighting::Sigmoid => kd.sigmoid(epoch, epochs),
-            },
-        }
+        loss::distillation(self.strategy.distillation).map_or(0.0, |term| {
+            term.weight(&self.config.distillation, state.memory_ratio, epoch, epochs)
+        })
     }
 
     /// The objective plus λ times the distillation term, for one batch `[A; P]`.
@@ -426,90 +398,25 @@ impl ContinualLearner {
         batch: &PreparedBatch,
         kd_weight: f64,
     ) -> BatchLoss {
-        let cfg = &self.config;
-        let n = batch.indices.len();
         let x = to_tensor(&batch.clouds, self.points, &self.device); // [2B, N, 3]
-        let x_plain = x.clone().without_autodiff();
-        let (f, z) = student.forward(x); // [2B, 256], [2B, D]
-        let mut total = match self.strategy.objective {
-            Objective::Triplet => {
-                let (positive, negative) = batch_masks(&set.tuples, &batch.indices);
-                batch_hard_triplet(f.clone(), &positive, &negative, cfg.margin, cfg.swap).0
-            }
-            Objective::Contrastive => {
-                let key = state
-                    .key
-                    .take()
-                    .expect("contrastive steps hold a key encoder");
-                let key = momentum_update(key, student, cfg.contrastive.momentum);
-                let (_, k) = key.forward(x_plain.clone());
-                let k = l2_normalize(k); // [2B, D]
-                state.key = Some(key);
-                let half = n / 2;
-                let d = k.dims()[1];
-                let k_pos = Tensor::cat(
-                    vec![
-                        k.clone().slice([half..n, 0..d]),
-                        k.clone().slice([0..half, 0..d]),
-                    ],
-                    0,
-                ); // [P; A]
-                let pool = state.pool.as_mut().expect("contrastive steps hold a pool");
-                let drawn = pool.draw(
-                    &set.tuples,
-                    &batch.indices,
-                    cfg.contrastive.negatives(step),
-                    &mut state.draws,
-                );
-                let loss = info_nce(
-                    l2_normalize(z.clone()),
-                    k_pos,
-                    pool.tensor(&self.device),
-                    mask_tensor(&drawn, [n, pool.len()], &self.device),
-                    cfg.contrastive.temperature,
-                );
-                let keys = k
-                    .into_data()
-                    .convert::<f32>()
-                    .try_into_vec::<f32>()
-                    .expect("float keys");
-                pool.overwrite(&batch.indices, &keys);
-                loss
-            }
+        let clouds = x.clone().without_autodiff();
+        let (descriptors, projections) = student.forward(x); // [2B, 256], [2B, D]
+        let forward = BatchForward {
+            set,
+            indices: &batch.indices,
+            step,
+            student,
+            config: &self.config,
+            device: &self.device,
+            clouds,
+            descriptors,
+            projections,
         };
+        let mut total = loss::objective(self.strategy.objective).loss(&forward, state);
         let mut distillation = None;
-        if let Some(teacher) = &state.teacher {
-            let kd = &cfg.distillation;
-            // The batch rows that are memory clouds (under review: the batch's second part).
-            let rows: Vec<i64> = (0..n)
-                .filter(|&r| batch.indices[r] >= set.current)
-                .map(|r| r as i64)
-                .collect();
-            let rows_t = |d: &Device| {
-                Tensor::<1, Int>::from_data(TensorData::new(rows.clone(), [rows.len()]), d)
-            };
-            let term = match self.strategy.distillation {
-                Distillation::None => None,
-                // InCloud (replay) distils every cloud of the batch; beside memory review, as
-                // LifelongPR does, only the memory's.
-                Distillation::StructureAware if self.strategy.memory == Memory::Review => {
-                    (rows.len() >= 3).then(|| {
-                        let old = teacher.descriptor(x_plain.select(0, rows_t(&self.plain())));
-                        let new = f.clone().select(0, rows_t(&self.device));
-                        structure_aware_kd(new, old, kd.structure_margin)
-                    })
-                }
-                Distillation::StructureAware => {
-                    let old = teacher.descriptor(x_plain); // [2B, 256]
-                    Some(structure_aware_kd(f, old, kd.structure_margin))
-                }
-                Distillation::Distribution => (rows.len() >= 2).then(|| {
-                    let (_, z_old) = teacher.forward(x_plain.select(0, rows_t(&self.plain())));
-                    let z_new = z.select(0, rows_t(&self.device));
-                    distribution_kd(z_new, z_old, kd.temperature, kd.diagonal)
-                }),
-            };
-            if let Some(term) = term {
+        let kd = loss::distillation(self.strategy.distillation);
+        if let (Some(teacher), Some(kd)) = (&state.teacher, kd) {
+            if let Some(term) = kd.term(&forward, teacher, self.strategy.memory) {
                 distillation = Some(term.clone().into_scalar::<f32>() as f64);
                 total = total + term * kd_weight;
             }

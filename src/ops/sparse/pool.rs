@@ -10,8 +10,7 @@ use burn::module::{Module, Param};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use std::sync::Arc;
 
-/// The operations' name in `ccl bench --profile` (the fused ones' backward counts too).
-
+/// Which cloud each row of `x` belongs to, for the fused pooling operations.
 fn cloud_rows(x: &SparseTensor) -> CloudRows {
     CloudRows::new(x.coords().batch_of_rows(), x.context.batch)
 }
