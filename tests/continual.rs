@@ -604,11 +604,19 @@ fn assert_agree(results: &[(BackendKind, Vec<f64>, Vec<f64>)], tolerance: f64) {
     }
 }
 
-/// A check that fails in the child process fails the test.
+/// The tests that run in one child process (see [`common::isolated`]).
+const ISOLATED: &[&str] = &[
+    "a_check_failing_in_an_isolated_child_fails_the_test",
+    "backends_agree_on_a_ccl_step",
+    "backends_agree_on_a_lifelongpr_step",
+];
+
+/// A check that fails in the child process fails the test, and only that test.
 #[test]
 #[should_panic(expected = "failed in its child process")]
 fn a_check_failing_in_an_isolated_child_fails_the_test() {
     common::isolated(
+        ISOLATED,
         "a_check_failing_in_an_isolated_child_fails_the_test",
         || panic!("the child's check fails"),
     );
@@ -617,7 +625,7 @@ fn a_check_failing_in_an_isolated_child_fails_the_test() {
 /// CCL's continual step: the key pass, the pool, the teacher and both losses all take part.
 #[test]
 fn backends_agree_on_a_ccl_step() {
-    common::isolated("backends_agree_on_a_ccl_step", || {
+    common::isolated(ISOLATED, "backends_agree_on_a_ccl_step", || {
         let results = step_on_every_backend(
             "ccl",
             &encoder(&flex(), 6),
@@ -634,7 +642,7 @@ fn backends_agree_on_a_ccl_step() {
 /// so a gradient that is zero up to rounding moves its weight a whole step one way or the other.
 #[test]
 fn backends_agree_on_a_lifelongpr_step() {
-    common::isolated("backends_agree_on_a_lifelongpr_step", || {
+    common::isolated(ISOLATED, "backends_agree_on_a_lifelongpr_step", || {
         let device = flex();
         let mut reference = encoder_without_head(&device, 6);
         reference.prompt = Some(ccl::model::prompt::Prompt::new(3, &device));

@@ -195,11 +195,17 @@ fn toy_config() -> TrainingConfig {
     .unwrap()
 }
 
-/// In a child process of its own: the device's random generator is one per process, and a test
+/// The tests that run in one child process (see [`common::isolated`]).
+const ISOLATED: &[&str] = &[
+    "same_seed_same_loss_sequence",
+    "backends_agree_on_descriptors_and_a_training_step",
+];
+
+/// In a child process, one test at a time: the device's random generator is one per process, and a test
 /// running beside this one would draw from it between the two runs.
 #[test]
 fn same_seed_same_loss_sequence() {
-    common::isolated("same_seed_same_loss_sequence", || {
+    common::isolated(ISOLATED, "same_seed_same_loss_sequence", || {
         let (set, tuples) = toy_set(40);
         let data = TrainingSet::single("toy", &set, &tuples);
         let device = flex().autodiff();
@@ -213,38 +219,42 @@ fn same_seed_same_loss_sequence() {
 
 #[test]
 fn backends_agree_on_descriptors_and_a_training_step() {
-    common::isolated("backends_agree_on_descriptors_and_a_training_step", || {
-        let reference = small(&flex());
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("ref.bpk");
-        checkpoint::save(&reference, "pointnetvlad-small", &path).unwrap();
-        let data = random_clouds(4, 1024, 2);
-        // Eight places: exactly one batch of eight pairs, i.e. one training step.
-        let (set, tuples) = toy_set(8);
-        let step = TrainingSet::single("toy", &set, &tuples);
-        let mut cfg = toy_config();
-        cfg.augment = false;
-        let mut outputs: Vec<(BackendKind, Vec<f32>, f64)> = vec![];
-        for kind in backends() {
-            let device = kind.device().unwrap();
-            let model = checkpoint::load(&path, "pointnetvlad-small", &device).unwrap();
-            let desc = values(model.valid().forward(tensor3(&data, 4, 1024, &device)));
-            let train = device.clone().autodiff();
-            let model = checkpoint::load(&path, "pointnetvlad-small", &train).unwrap();
-            let log = fine_tune(model, &train, &step, &cfg, 256, 5);
-            assert_eq!(log.losses.len(), 1);
-            outputs.push((kind, desc, log.losses[0]));
-        }
-        let (_, d0, l0) = &outputs[0];
-        for (kind, d, l) in &outputs[1..] {
-            let worst = common::max_abs_diff(d0, d);
-            assert!(worst < 1e-4, "{kind:?}: descriptors differ by {worst}");
-            assert!(
-                (l0 - l).abs() < 1e-4 * l0.abs().max(1.0),
-                "{kind:?}: first loss {l} vs {l0}"
-            );
-        }
-    });
+    common::isolated(
+        ISOLATED,
+        "backends_agree_on_descriptors_and_a_training_step",
+        || {
+            let reference = small(&flex());
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("ref.bpk");
+            checkpoint::save(&reference, "pointnetvlad-small", &path).unwrap();
+            let data = random_clouds(4, 1024, 2);
+            // Eight places: exactly one batch of eight pairs, i.e. one training step.
+            let (set, tuples) = toy_set(8);
+            let step = TrainingSet::single("toy", &set, &tuples);
+            let mut cfg = toy_config();
+            cfg.augment = false;
+            let mut outputs: Vec<(BackendKind, Vec<f32>, f64)> = vec![];
+            for kind in backends() {
+                let device = kind.device().unwrap();
+                let model = checkpoint::load(&path, "pointnetvlad-small", &device).unwrap();
+                let desc = values(model.valid().forward(tensor3(&data, 4, 1024, &device)));
+                let train = device.clone().autodiff();
+                let model = checkpoint::load(&path, "pointnetvlad-small", &train).unwrap();
+                let log = fine_tune(model, &train, &step, &cfg, 256, 5);
+                assert_eq!(log.losses.len(), 1);
+                outputs.push((kind, desc, log.losses[0]));
+            }
+            let (_, d0, l0) = &outputs[0];
+            for (kind, d, l) in &outputs[1..] {
+                let worst = common::max_abs_diff(d0, d);
+                assert!(worst < 1e-4, "{kind:?}: descriptors differ by {worst}");
+                assert!(
+                    (l0 - l).abs() < 1e-4 * l0.abs().max(1.0),
+                    "{kind:?}: first loss {l} vs {l0}"
+                );
+            }
+        },
+    );
 }
 
 #[test]

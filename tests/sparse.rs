@@ -375,27 +375,32 @@ fn sparse_backbones_have_their_published_sizes() {
 
 #[test]
 fn backends_agree_on_a_minkloc3d_forward() {
-    common::isolated("backends_agree_on_a_minkloc3d_forward", || {
-        let kinds = backends();
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("m.bpk");
-        checkpoint::save(
-            &(backbone("minkloc3d").unwrap().build)(&flex()),
-            "minkloc3d",
-            &path,
-        )
-        .unwrap();
-        let clouds = random(2 * 512 * 3, 8);
-        let mut outputs = vec![];
-        for kind in kinds {
-            let device = kind.device().unwrap();
-            let model = checkpoint::load(&path, "minkloc3d", &device).unwrap();
-            let x = Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device);
-            outputs.push((kind, values(model.valid().forward(x))));
-        }
-        for (kind, v) in &outputs[1..] {
-            let worst = common::max_abs_diff(v, &outputs[0].1);
-            assert!(worst < 1e-4, "{kind:?}: differs from flex by {worst}");
-        }
-    });
+    common::isolated(
+        &["backends_agree_on_a_minkloc3d_forward"],
+        "backends_agree_on_a_minkloc3d_forward",
+        || {
+            let kinds = backends();
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("m.bpk");
+            checkpoint::save(
+                &(backbone("minkloc3d").unwrap().build)(&flex()),
+                "minkloc3d",
+                &path,
+            )
+            .unwrap();
+            let clouds = random(2 * 512 * 3, 8);
+            let mut outputs = vec![];
+            for kind in kinds {
+                let device = kind.device().unwrap();
+                let model = checkpoint::load(&path, "minkloc3d", &device).unwrap();
+                let x =
+                    Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device);
+                outputs.push((kind, values(model.valid().forward(x))));
+            }
+            for (kind, v) in &outputs[1..] {
+                let worst = common::max_abs_diff(v, &outputs[0].1);
+                assert!(worst < 1e-4, "{kind:?}: differs from flex by {worst}");
+            }
+        },
+    );
 }

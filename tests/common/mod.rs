@@ -76,39 +76,53 @@ pub fn ccl(args: &[&str]) -> (i32, String, String) {
     )
 }
 
-/// Runs `body` in a child process of this test binary (the test `name`, matched exactly), which
-/// leaves with `_exit` as soon as `body` returns. A process that has run wgpu on Mesa's
-/// software Vulkan driver can crash while it exits, after every check has passed: the driver's
-/// exit handlers race the GPU runtime, a global that is never dropped. A test that uses wgpu
-/// wraps its body in this, so such a crash ends a child that has already reported, not the
-/// test binary. The child tunes wgpu's kernels at cubecl's minimal autotune level: on a
-/// software Vulkan driver each candidate kernel is compiled on the CPU, and the checks compare
-/// numbers, not speed.
-pub fn isolated(name: &str, body: impl FnOnce()) {
+/// Runs `body` in a child process of this test binary, one child for every test of `group`
+/// (the binary's tests that use this, `name` among them), so that they share one process's
+/// compiled wgpu kernels. The child runs the group's tests one after another, reports each by a
+/// line, and leaves with `_exit` once the last has returned. A process that has run wgpu on
+/// Mesa's software Vulkan driver can crash while it exits, after every check has passed: the
+/// driver's exit handlers race the GPU runtime, a global that is never dropped. A test that
+/// uses wgpu wraps its body in this, so such a crash ends a child that has already reported,
+/// not the test binary; a child that dies before a test's line fails that test. The child
+/// tunes wgpu's kernels at cubecl's minimal autotune level: on a software Vulkan driver each
+/// candidate kernel is compiled on the CPU, and the checks compare numbers, not speed.
+pub fn isolated(group: &[&str], name: &str, body: impl FnOnce()) {
     const CHILD: &str = "CCL_ISOLATED_TEST";
+    assert!(group.contains(&name), "{name} is not in its isolated group");
     if std::env::var_os(CHILD).is_some() {
+        static FINISHED: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
         let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(body));
         use std::io::Write;
-        if outcome.is_ok() {
-            println!("{CHILD}: {name} passed");
-        }
+        let verdict = if outcome.is_ok() { "passed" } else { "failed" };
+        println!("{CHILD}: {name} {verdict}");
         let _ = std::io::stdout().flush();
         let _ = std::io::stderr().flush();
-        // SAFETY: ends the process at once, running no exit handler; nothing is left to flush.
-        unsafe { libc::_exit(i32::from(outcome.is_err())) }
+        if FINISHED.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1 == group.len() {
+            // SAFETY: ends the process at once, running no exit handler; nothing is left to
+            // flush.
+            unsafe { libc::_exit(0) }
+        }
+        return;
     }
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([name, "--exact", "--nocapture", "--test-threads=1"])
-        .env(CHILD, "1")
-        .env("CUBECL_AUTOTUNE_LEVEL", "minimal")
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    static RUN: OnceLock<(String, String, String)> = OnceLock::new();
+    let (status, stdout, stderr) = RUN.get_or_init(|| {
+        let out = std::process::Command::new(std::env::current_exe().unwrap())
+            .args(group)
+            .args(["--exact", "--nocapture", "--test-threads=1"])
+            .env(CHILD, "1")
+            .env("CUBECL_AUTOTUNE_LEVEL", "minimal")
+            .output()
+            .unwrap();
+        (
+            out.status.to_string(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    });
+    // With --nocapture the harness prints its "test … ..." before the test's own line.
     assert!(
-        out.status.success() && stdout.contains(&format!("{CHILD}: {name} passed")),
-        "{name} failed in its child process ({}):\n{stdout}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
+        stdout.contains(&format!("{CHILD}: {name} passed\n")),
+        "{name} failed in its child process ({status}):\n{stdout}\n{stderr}"
     );
 }
 
