@@ -388,7 +388,25 @@ fn backends_agree_on_a_minkloc3d_forward() {
                 &path,
             )
             .unwrap();
-            let clouds = random(2 * 512 * 3, 8);
+            // Two clouds on lattices at the voxel pitch (8 × 8 × 8 and 16 × 8 × 4 voxels), so
+            // that every kernel offset of every layer finds neighbours; uniform random points
+            // at this pitch almost never do.
+            let pitch = (backbone("minkloc3d").unwrap().build)(&flex())
+                .voxel()
+                .unwrap();
+            let clouds = [[8, 8, 8], [16, 8, 4]]
+                .iter()
+                .flat_map(|&[nx, ny, nz]| {
+                    (0..nx).flat_map(move |i| {
+                        (0..ny).flat_map(move |j| {
+                            (0..nz).flat_map(move |k| {
+                                [i, j, k].map(|c| (c as f32 + 0.5 - 4.0) * pitch)
+                            })
+                        })
+                    })
+                })
+                .collect::<Vec<f32>>();
+            assert_eq!(clouds.len(), 2 * 512 * 3);
             let mut outputs = vec![];
             for kind in kinds {
                 let device = kind.device().unwrap();
