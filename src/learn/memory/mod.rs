@@ -19,7 +19,7 @@ use crate::data::tuples::Tuples;
 use crate::error::{Error, IoContext, Result};
 use crate::eval::knn::Descriptors;
 use crate::fsutil::write_atomic;
-use rand::RngCore;
+use rand::{Rng, RngCore};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -38,7 +38,7 @@ pub const FORGETTINGS: &[(&str, &dyn Forgetting)] = &[
 ];
 
 /// Which pairs of the environment just learnt enter the bank, and how large each
-/// environment's share of it is.
+/// environment's share of it is. Its defaults are the balanced memory.
 pub trait Selection: Sync {
     /// Whether it describes clouds with the model just trained (it then costs model time).
     fn embeds(&self) -> bool {
@@ -61,14 +61,28 @@ pub trait Selection: Sync {
         t
     }
 
-    /// The new environment's `intake.share` pairs.
+    /// The new environment's `intake.share` pairs: the first `share` of the (shuffled)
+    /// anchors, each with a random positive.
     fn choose(
         &self,
-        bank: &MemoryBank,
+        _bank: &MemoryBank,
         intake: &Intake,
-        embed: &mut dyn Embed,
+        _embed: &mut dyn Embed,
         rng: &mut dyn RngCore,
-    ) -> Vec<MemoryPair>;
+    ) -> Vec<MemoryPair> {
+        intake.anchors[..intake.share]
+            .iter()
+            .map(|&a| {
+                let positives = &intake.tuples.positives[a];
+                MemoryPair {
+                    environment: intake.environment,
+                    anchor: a,
+                    positive: positives[rng.gen_range(0..positives.len())] as usize,
+                    score: None,
+                }
+            })
+            .collect()
+    }
 }
 
 /// Which pairs an old environment gives up when its share shrinks.

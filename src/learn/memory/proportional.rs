@@ -2,9 +2,7 @@
 //! far holds it in expectation, each environment's share in proportion to its anchors
 //! (largest remainder), filled with random anchors.
 
-use super::balanced::random_pairs;
-use super::{Embed, Intake, MemoryBank, MemoryPair, Selection};
-use rand::RngCore;
+use super::{MemoryBank, Selection};
 
 pub struct Proportional;
 
@@ -31,15 +29,5 @@ impl Selection for Proportional {
             t[e] += 1;
         }
         t.iter().zip(&bank.seen).map(|(&t, &s)| t.min(s)).collect()
-    }
-
-    fn choose(
-        &self,
-        _bank: &MemoryBank,
-        intake: &Intake,
-        _embed: &mut dyn Embed,
-        rng: &mut dyn RngCore,
-    ) -> Vec<MemoryPair> {
-        random_pairs(intake, rng)
     }
 }
