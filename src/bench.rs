@@ -5,6 +5,11 @@
 //! the mean: on a virtual machine a batch that first touches fresh memory can stall while the
 //! kernel zeroes pages for it, so a mean over a few batches says as much about the host as
 //! about the code (docs/speed.md).
+//!
+//! The work is counted too: the multiply-adds of every product ccl's operations run, from
+//! their shapes and kernel maps ([`profile::product`]), per phase, against the machine's own
+//! matrix-product rate measured in the same run through the same kernel library, so a rate
+//! says how far a phase is from what the machine could do.
 
 use crate::backend::BackendKind;
 use crate::data::tuples::Tuples;
@@ -56,10 +61,101 @@ pub struct BenchReport {
     /// convolutions, NetVLAD's softmax and weighted sums; `--unfused` turns them off). Files
     /// written before the sparse one name it `fused_norm`.
     pub fused: bool,
+    /// The machine's f32 matrix-product rate, GFLOP/s: [`MATMUL_SIDE`]² products through
+    /// `matrixmultiply` (the kernels of ccl's fused operations), one block of rows per thread.
+    pub matmul_gflops: f64,
+    /// Work and rate of inference, of each phase of the training step and of the whole step.
+    pub work: Vec<PhaseWork>,
+    /// The products of one inference pass, layer by layer in call order: each layer's
+    /// multiply-adds from its actual kernel map (sparse) or shapes (dense).
+    pub layers: Vec<profile::Product>,
     /// Where the timed inference passes and training step went, by phase and operation
     /// (`--profile`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub profile: Option<Profile>,
+}
+
+/// How much one phase computed and how fast.
+#[derive(Clone, Debug, Serialize)]
+pub struct PhaseWork {
+    pub phase: String,
+    /// Multiply-adds per cloud through the encoder, in millions.
+    pub mmacs_per_cloud: f64,
+    pub ms_per_batch: f64,
+    /// Two floating-point operations per multiply-add, per second, in billions.
+    pub gflops: f64,
+    /// `gflops` as a share of [`BenchReport::matmul_gflops`].
+    pub of_matmul: f64,
+    /// Whether every product of the phase was counted: the backward is counted where ccl's
+    /// fused flex operations run it, so off them its work is missing from the count.
+    pub complete: bool,
+}
+
+/// The side of the square products that measure the machine's matmul rate.
+pub const MATMUL_SIDE: usize = 2048;
+
+/// The machine's f32 matmul rate in GFLOP/s: the median of three [`MATMUL_SIDE`]² products
+/// after a warm-up, through the kernel of ccl's fused operations, every rayon thread taking
+/// an equal block of the output's rows.
+pub fn matmul_gflops() -> f64 {
+    use crate::ops::flex_op::{gemm, Matrix};
+    use rayon::prelude::*;
+    let n = MATMUL_SIDE;
+    let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
+    let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
+    let mut c = vec![0.0f32; n * n];
+    let rows = n.div_ceil(rayon::current_num_threads());
+    let mut once = || {
+        let start = Instant::now();
+        c.par_chunks_mut(rows * n).enumerate().for_each(|(i, c)| {
+            let m = c.len() / n;
+            let a = Matrix::row_major(&a[i * rows * n..(i * rows + m) * n], n);
+            gemm(a, Matrix::row_major(&b, n), c, (m, n, n), false);
+        });
+        start.elapsed().as_secs_f64()
+    };
+    once();
+    let times: Vec<f64> = (0..3).map(|_| once()).collect();
+    2.0 * (n as f64).powi(3) / median(&times).expect("three products") / 1e9
+}
+
+/// The phases of a training step, as the learner marks them.
+const TRAINING_PHASES: [&str; 3] = ["forward + loss", "backward", "optimiser step"];
+
+/// Inference's and the training step's work, phase by phase and for the whole step.
+fn work(
+    measured: &Profile,
+    matmul: f64,
+    (batch, clouds_per_batch): (usize, f64),
+    backward_counted: bool,
+) -> Vec<PhaseWork> {
+    let row = |phase: &str, (macs, seconds): (f64, f64), clouds: f64, complete: bool| PhaseWork {
+        phase: phase.to_string(),
+        mmacs_per_cloud: macs / clouds / 1e6,
+        ms_per_batch: 1000.0 * seconds,
+        gflops: 2.0 * macs / seconds.max(f64::MIN_POSITIVE) / 1e9,
+        of_matmul: 2.0 * macs / seconds.max(f64::MIN_POSITIVE) / 1e9 / matmul,
+        complete,
+    };
+    let mut out = vec![];
+    if let Some(w) = measured.phase_work(profile::INFERENCE) {
+        out.push(row(profile::INFERENCE, w, batch as f64, true));
+    }
+    let mut step = (0.0, 0.0);
+    for phase in TRAINING_PHASES {
+        if let Some(w) = measured.phase_work(phase) {
+            let complete = backward_counted || phase != "backward";
+            out.push(row(phase, w, clouds_per_batch, complete));
+            step = (step.0 + w.0, step.1 + w.1);
+        }
+    }
+    out.push(row(
+        "training step",
+        step,
+        clouds_per_batch,
+        backward_counted,
+    ));
+    out
 }
 
 /// The CPU as `/proc/cpuinfo` names it, the threads rayon runs on, and whether the CPU has
@@ -147,8 +243,14 @@ pub fn bench(
             .collect()
     };
     infer(1);
-    profile::enable(profiled);
+    // One more pass alone lists every layer's products.
+    profile::enable(true);
+    infer(1);
+    let layers = profile::take().first_batch_products(profile::INFERENCE);
+    // The timers stay on in the timed parts: the work per phase needs them, and they cost an
+    // atomic load and a lock per operation, microseconds against batches of milliseconds.
     let infer_s = infer(iterations);
+    let inference = profile::take();
     profile::enable(false);
 
     // A continual step (step 2, so the teacher and the key pass exist) on a synthetic set:
@@ -173,7 +275,7 @@ pub fn bench(
         7,
         false,
     )?;
-    profile::enable(profiled);
+    profile::enable(true);
     let log = learner.train_step(
         &synthetic_set(pairs * iterations, points, config.memory.pairs, strategy),
         1,
@@ -181,7 +283,11 @@ pub fn bench(
         false,
     );
     profile::enable(false);
-    let (log, measured) = (log?, profile::take());
+    let (log, mut measured) = (log?, profile::take());
+    measured.rows.splice(0..0, inference.rows);
+    let matmul = matmul_gflops();
+    let fused = crate::ops::flex_op::fused();
+    let backward_counted = fused && backend == BackendKind::Flex;
     // Both are timed at least once: `iterations` ≥ 1, and a step without batches is an error.
     let median_batch = median(&log.batch_seconds).expect("timed training batches");
     let clouds_per_batch = log.clouds as f64 / log.batch_seconds.len() as f64;
@@ -201,7 +307,15 @@ pub fn bench(
             / median_batch,
         new_clouds_per_s: log.current_clouds as f64 / log.seconds,
         peak_rss_mb: peak_rss_mb(),
-        fused: crate::ops::flex_op::fused(),
+        fused,
+        matmul_gflops: matmul,
+        work: work(
+            &measured,
+            matmul,
+            (batch, clouds_per_batch),
+            backward_counted,
+        ),
+        layers,
         profile: profiled.then_some(measured),
     })
 }

@@ -1,6 +1,7 @@
 //! Sparse convolution against Burn's dense convolutions on the same voxels (forward and
-//! gradients), a numeric gradient check, GeM against the reference vector, quantisation's
-//! bad input, and the sparse backbones' sizes and backend agreement.
+//! gradients), a numeric gradient check, the work `ccl bench` counts against a hand count, GeM
+//! against the reference vector, quantisation's bad input, and the sparse backbones' sizes and
+//! backend agreement.
 
 mod common;
 
@@ -283,6 +284,62 @@ fn numeric_gradient_of_a_sparse_layer() {
             (numeric - g[i] as f64).abs() <= 2e-2 * numeric.abs().max(1.0),
             "weight {i}: numeric {numeric}, autodiff {}",
             g[i]
+        );
+    }
+}
+
+/// The multiply-adds counted for each layer of a small cloud equal a count by hand of its
+/// kernel maps: three voxels in a row along x and one alone, 3 channels in, 4 out.
+#[test]
+fn counted_work_equals_a_hand_count_of_the_kernel_maps() {
+    use ccl::ops::sparse::rows_times;
+    use ccl::profile;
+    let train = flex().autodiff();
+    let coords = vec![[0, 0, 0, 0], [0, 1, 0, 0], [0, 2, 0, 0], [0, 5, 5, 5]];
+    let x = Tensor::<2>::ones([4, CIN], &train).require_grad();
+    let weight = |k: usize| Tensor::<3>::ones([k * k * k, CIN, COUT], &train).require_grad();
+    // Pairs: 3³ at stride 1, every voxel with itself and the row's two neighbours both ways
+    // (4 + 4); 2³ at stride 2, each voxel into its one cell (0 and 1 share one); the transpose
+    // back, the same 4; the 1×1 product, every row once.
+    let cases: [(&str, usize); 4] = [
+        ("submanifold 3³", 8),
+        ("stride 2, 2³", 4),
+        ("transposed 2³", 4),
+        ("1×1", 4),
+    ];
+    for (at, (what, pairs)) in cases.into_iter().enumerate() {
+        profile::enable(true);
+        let name: &'static str = ["work test 0", "work test 1", "work test 2", "work test 3"][at];
+        let t = from_coords(coords.clone(), 1, x.clone());
+        // The transpose's input, outside any phase (so not counted) and untracked.
+        let down = sparse_conv(&t, weight(2).detach(), 2, 2);
+        let down = down.with(Tensor::<2>::ones([down.features.dims()[0], CIN], &train));
+        let out = profile::phase(name, || match at {
+            0 => sparse_conv(&t, weight(3), 3, 1).features,
+            1 => sparse_conv(&t, weight(2), 2, 2).features,
+            2 => sparse_conv_transpose(&down, weight(2), 2).features,
+            _ => rows_times(t.features.clone(), weight(1).reshape([CIN, COUT])),
+        });
+        let grads = profile::phase("work test backward", || out.sum().backward());
+        let _ = x.grad(&grads);
+        let measured = profile::take();
+        profile::enable(false);
+        let macs = |phase: &str| {
+            measured
+                .rows
+                .iter()
+                .find(|r| r.phase == phase && r.operation.is_none())
+                .map(|r| r.macs)
+        };
+        let forward = (pairs * CIN * COUT) as u64;
+        assert_eq!(macs(name), Some(forward), "{what}: forward");
+        // The backward multiplies the output's gradient into both the weight's and the
+        // input's; the transpose's input is untracked, so only into its weight's.
+        let backward = if at == 2 { forward } else { 2 * forward };
+        assert_eq!(
+            macs("work test backward"),
+            Some(backward),
+            "{what}: backward"
         );
     }
 }

@@ -57,8 +57,26 @@ impl Args {
                 v * r.train_clouds_per_s
             );
         }
+        println!(
+            "this machine's matmul rate: {:.1} GFLOP/s ({n}² × {n}², {} threads)",
+            r.matmul_gflops,
+            rayon::current_num_threads(),
+            n = crate::bench::MATMUL_SIDE
+        );
+        for w in &r.work {
+            println!(
+                "  {:<16} {:>8.1} M multiply-adds per cloud, {:>7.1} ms per batch, {:>6.1} GFLOP/s: {:>3.0} % of the matmul rate{}",
+                w.phase,
+                w.mmacs_per_cloud,
+                w.ms_per_batch,
+                w.gflops,
+                100.0 * w.of_matmul,
+                if w.complete { "" } else { " (backward not counted off flex's fused operations)" }
+            );
+        }
         if let Some(p) = &r.profile {
-            print!("{}", p.table());
+            print!("{}", p.table(r.matmul_gflops));
+            print!("{}", p.ranking(r.matmul_gflops));
         }
         if let Some(path) = &self.json {
             write_json(path, &serde_json::to_string_pretty(&r)?)?;

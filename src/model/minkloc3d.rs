@@ -7,7 +7,10 @@
 
 use super::{BackboneEntry, Network};
 use super::basic_block::{norm, ResidualBlock};
-use crate::ops::sparse::{voxelize_prompted, Gem, SparseConv3d, SparseConvTranspose3d};
+use crate::ops::sparse::{
+    sparse_conv_transpose, voxelize_prompted, Gem, SparseConv3d, SparseConvTranspose3d,
+    SparseTensor,
+};
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};
@@ -99,6 +102,20 @@ pub const CONFIGS: &[BackboneEntry] = &[
     },
 ];
 
+impl MinkLoc3d {
+    /// `up(top(x))`: the 1×1 convolution to 256 features at stride 8, then the transposed
+    /// convolution to stride 4. Nothing non-linear lies between them, so the transpose runs
+    /// once with their product per kernel offset, [8, C, 256]: every stride-4 row costs C · 256
+    /// multiply-adds instead of 256 · 256, and the stride-8 rows' 256 features are never made.
+    /// The same function and parameters; only the order of the products changes.
+    fn top_then_up(&self, x: &SparseTensor) -> SparseTensor {
+        let [_, c, f] = self.top.weight.dims();
+        let [volume, ..] = self.up.weight.dims();
+        let top = self.top.weight.val().reshape([1, c, f]).repeat_dim(0, volume);
+        sparse_conv_transpose(x, top.matmul(self.up.weight.val()), self.up.kernel)
+    }
+}
+
 impl Network for MinkLoc3d {
     /// The input seam: a prompt [B, N, 1] enters each voxel's feature (1 + the prompt of its
     /// first point).
@@ -110,8 +127,7 @@ impl Network for MinkLoc3d {
             x = block.forward(&norm(bn, conv.forward(&x), true)); // strides 2, 4, 8
             pyramid.push(x.clone());
         }
-        let top = self.top.forward(&x); // stride 8, 256
-        let up = self.up.forward(&top); // stride 4, 256
+        let up = self.top_then_up(&x); // stride 4, 256
         let lateral = self.lateral.forward(&pyramid[pyramid.len() - 2]); // stride 4, 256
         let fused = up.map_features(|f| f + lateral.features);
         self.pool.forward(&fused) // [B, 256]
@@ -123,5 +139,62 @@ impl Network for MinkLoc3d {
 
     fn voxel(&self) -> Option<f32> {
         Some(self.voxel)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::flex_op::test_tensors::{random, vector};
+    use crate::ops::sparse::from_coords;
+
+    /// The reassociated `up(top(x))` against the two layers run one after the other: output
+    /// and the gradients of the input and of both weights.
+    #[test]
+    fn top_then_up_equals_the_two_layers_forward_and_backward() {
+        let train = Device::flex().autodiff();
+        let net = MinkLoc3dConfig::demo().init(&train);
+        // Two clouds of voxels at stride 8 (and their stride-4 children), 64 features.
+        let mut coords = vec![];
+        for b in 0..2 {
+            for i in 0..40 {
+                coords.push([b, (i % 5) * 4, (i / 5 % 4) * 4, (i / 20) * 4 + 4 * b]);
+            }
+        }
+        let x = random([coords.len(), 1], 1, &train);
+        let fine = from_coords(coords, 2, x);
+        let coarse = [2, 4, 8].map(|s| fine.context.level(s).coords.len())[2];
+        let run = |reassociated: bool| {
+            let features = random([coarse, 64], 2, &train).require_grad();
+            let at8 = SparseTensor {
+                features: features.clone(),
+                stride: 8,
+                context: fine.context.clone(),
+            };
+            let up = if reassociated {
+                net.top_then_up(&at8)
+            } else {
+                net.up.forward(&net.top.forward(&at8))
+            };
+            let r = random(up.features.dims(), 3, &train);
+            let grads = (up.features.clone() * r).sum().backward();
+            [
+                vector(up.features.inner()),
+                vector(features.grad(&grads).unwrap()),
+                vector(net.top.weight.val().grad(&grads).unwrap()),
+                vector(net.up.weight.val().grad(&grads).unwrap()),
+            ]
+        };
+        let (ours, theirs) = (run(true), run(false));
+        for (name, (a, b)) in ["output", "input grad", "top grad", "up grad"]
+            .iter()
+            .zip(ours.iter().zip(&theirs))
+        {
+            assert_eq!(a.len(), b.len(), "{name}");
+            let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            for (u, v) in a.iter().zip(b) {
+                assert!((u - v).abs() <= 1e-5 * scale.max(1.0), "{name}: {u} vs {v}");
+            }
+        }
     }
 }

@@ -18,7 +18,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Autodiff, Backend, Flex};
+use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
@@ -30,6 +30,10 @@ const NAME: &str = "attention";
 /// softmax(q kᵀ / √d) v: q [B, H, L, d], k and v [B, H, S, d] → [B, H, L, d].
 pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
     profile::operation(NAME, || {
+        let ([b, h, l, d], [_, _, s, _]) = (q.dims(), k.dims());
+        // q kᵀ, then the weights times v.
+        profile::product(b * h * l, d, s);
+        profile::product(b * h * l, s, d);
         if flex_op::serves(&q) {
             let (out, _weights) = <burn::backend::Dispatch as AttentionOps>::scaled_attention(
                 q.into_dispatch(),
@@ -265,6 +269,12 @@ impl<B: AttentionOps> Backward<B, 3> for AttentionBackward {
             let [node_q, node_k, node_v] = ops.parents;
             let grad = grads.consume::<B>(&ops.node);
             let (q, k, v, weights) = ops.state;
+            let ([b, h, l, d], [_, _, s, _]) = (q.shape().dims(), k.shape().dims());
+            // The weights' gradient (grad vᵀ), v's, q's and k's.
+            profile::product(b * h * l, d, s);
+            profile::product(b * h * s, l, d);
+            profile::product(b * h * l, s, d);
+            profile::product(b * h * s, l, d);
             let (dq, dk, dv) = B::scaled_attention_backward(q, k, v, weights, grad);
             for (node, value) in [(node_q, dq), (node_k, dk), (node_v, dv)] {
                 if let Some(node) = node {

@@ -33,6 +33,7 @@ pub fn pointwise_norm(
         return batch_norm(bn, pointwise(x, weight, bias), activate);
     }
     profile::operation(NAME, || {
+        super::pointwise::count_products(x.dims(), weight.dims());
         let (weight, bias) = folded((weight, bias), bn);
         Tensor::from_dispatch(
             <burn::backend::Dispatch as PointwiseOps>::pointwise_inference(
@@ -61,6 +62,7 @@ pub fn pointwise_norm_max(
         return max_over_points(batch_norm(bn, pointwise(x, weight, bias), true));
     }
     profile::operation(NAME, || {
+        super::pointwise::count_products(x.dims(), weight.dims());
         let (weight, bias) = folded((weight, bias), bn);
         Tensor::from_dispatch(
             <burn::backend::Dispatch as PointwiseOps>::pointwise_max_inference(

@@ -38,7 +38,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Flex};
+use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Flex, TensorMetadata};
 use burn::nn::BatchNorm;
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
@@ -63,6 +63,7 @@ pub fn conv_norm_max(
     bn: &BatchNorm,
 ) -> Tensor<2> {
     profile::operation(NAME, || {
+        super::pointwise::count_products(x.dims(), weight.dims());
         let (out, mean, variance, _, _) =
             <burn::backend::Dispatch as ConvNormMaxOps>::conv_norm_max_train(
                 x.into_dispatch(),
@@ -451,6 +452,10 @@ impl<B: ConvNormMaxOps> Backward<B, 5> for ConvNormMaxBackward {
         profile::operation(NAME, || {
             let grad = grads.consume::<B>(&ops.node);
             let s = ops.state;
+            let ([b, cin, n], [cout, _]) = (s.x.shape().dims(), s.weight.shape().dims());
+            // The weight's gradient and the input's, each as large as the forward product.
+            profile::product(cout, b * n, cin);
+            profile::product(b * n, cout, cin);
             let (x, weight, bias, gamma, beta) = B::conv_norm_max_backward(
                 s.x, s.weight, s.gamma, s.beta, s.mean, s.variance, s.epsilon, s.winners,
                 s.extremes, grad,

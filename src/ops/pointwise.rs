@@ -22,7 +22,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Autodiff, Backend, Flex};
+use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
@@ -34,6 +34,7 @@ const NAME: &str = "1×1 convolution";
 /// bias [C_out] → [B, C_out, N].
 pub fn pointwise(x: Tensor<3>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<3> {
     profile::operation(NAME, || {
+        count_products(x.dims(), weight.dims());
         if flex_op::serves(&x) {
             Tensor::from_dispatch(<burn::backend::Dispatch as PointwiseOps>::pointwise(
                 x.into_dispatch(),
@@ -44,6 +45,11 @@ pub fn pointwise(x: Tensor<3>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<3> 
             composed(x, weight, bias)
         }
     })
+}
+
+/// Counts the work of weight [C_out, C_in] · x [B, C_in, N] for `ccl bench`.
+pub(crate) fn count_products([b, cin, n]: [usize; 3], [cout, _]: [usize; 2]) {
+    profile::product(b * n, cin, cout);
 }
 
 /// [`pointwise`] from Burn's tensor ops, on any backend.
@@ -260,7 +266,9 @@ impl<B: PointwiseOps> Backward<B, 3> for PointwiseBackward {
             let [node_x, node_weight, node_bias] = ops.parents;
             let grad = grads.consume::<B>(&ops.node);
             let (x, weight) = ops.state;
+            let ([b, cin, n], [cout, _]) = (x.shape().dims(), weight.shape().dims());
             if node_weight.is_some() || node_bias.is_some() {
+                profile::product(cout, b * n, cin);
                 let (weight_grad, bias_grad) = B::pointwise_params_grad(x, grad.clone());
                 for (node, value) in [(node_weight, weight_grad), (node_bias, bias_grad)] {
                     if let Some(node) = node {
@@ -269,6 +277,7 @@ impl<B: PointwiseOps> Backward<B, 3> for PointwiseBackward {
                 }
             }
             if let Some(node) = node_x {
+                profile::product(b * n, cout, cin);
                 grads.register::<B>(node.id, B::pointwise_input_grad(weight, grad));
             }
         })

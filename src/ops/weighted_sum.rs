@@ -15,7 +15,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Autodiff, Backend, Flex};
+use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::tensor::{Shape, Tensor};
 
 /// The operation's name in `ccl bench --profile`.
@@ -25,6 +25,8 @@ const NAME: &str = "NetVLAD weighted sums";
 /// weights [B, K, N] → [B, D, K].
 pub fn weighted_sums(x: Tensor<3>, weights: Tensor<3>) -> Tensor<3> {
     profile::operation(NAME, || {
+        let ([b, d, n], [_, k, _]) = (x.dims(), weights.dims());
+        profile::product(b * d, n, k);
         if flex_op::serves(&x) {
             Tensor::from_dispatch(<burn::backend::Dispatch as WeightedSumOps>::weighted_sums(
                 x.into_dispatch(),
@@ -131,10 +133,13 @@ impl<B: WeightedSumOps> Backward<B, 2> for WeightedSumBackward {
             let [node_x, node_weights] = ops.parents;
             let grad = grads.consume::<B>(&ops.node);
             let (x, weights) = ops.state;
+            let ([b, d, n], [_, k, _]) = (x.shape().dims(), weights.shape().dims());
             if let Some(node) = node_weights {
+                profile::product(b * k, d, n);
                 grads.register::<B>(node.id, B::weighted_sums_weights_grad(x, grad.clone()));
             }
             if let Some(node) = node_x {
+                profile::product(b * d, k, n);
                 grads.register::<B>(node.id, B::weighted_sums_x_grad(weights, grad));
             }
         })

@@ -232,6 +232,10 @@ impl SparseConvOps for Flex {
         pairs: Arc<Pairs>,
         grad: FlexTensor,
     ) -> FlexTensor {
+        let [_, cin, cout] = dims(&weight)[..] else {
+            unreachable!("a convolution's weight is [k³, C_in, C_out]")
+        };
+        profile::product(pairs.count(), cout, cin);
         add_all_offsets(grad, weight, &pairs, true)
     }
 
@@ -242,6 +246,7 @@ impl SparseConvOps for Flex {
     ) -> FlexTensor {
         let (x, g) = (contiguous(features), contiguous(grad));
         let (cin, cout) = (dims(&x)[1], dims(&g)[1]);
+        profile::product(cin, pairs.count(), cout);
         let (xs, gs) = (values(&x), values(&g));
         let mut weight_grad = vec![0.0; pairs.offsets.len() * cin * cout];
         weight_grad

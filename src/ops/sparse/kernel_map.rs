@@ -126,6 +126,11 @@ impl Pairs {
         }
     }
 
+    /// Number of (input, output, offset) pairs: the rows of the convolution's products.
+    pub fn count(&self) -> usize {
+        self.offsets.iter().map(|(i, _)| i.len()).sum()
+    }
+
     /// The map of a 1×1 convolution over `len` rows: one offset, every row paired with itself.
     pub fn identity(len: usize) -> Pairs {
         let rows: Vec<i64> = (0..len as i64).collect();
@@ -292,7 +297,7 @@ impl KernelMap {
 
     /// Number of (input, output, offset) pairs.
     pub fn pairs(&self) -> usize {
-        self.pairs.offsets.iter().map(|(i, _)| i.len()).sum()
+        self.pairs.count()
     }
 
     /// Rows the buckets hold, padding included.
