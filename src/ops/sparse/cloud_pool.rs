@@ -141,6 +141,32 @@ fn row_powers(row: &[f32], (p, eps): (f32, f32), v: &mut [f32], l: &mut [f32]) {
     }
 }
 
+/// GeM's gradient of one row, `scale` · x^(p−1) where x ≥ eps and 0 elsewhere, into `dx`:
+/// the power as exp((p − 1)·ln x), vectorised as [`row_powers`], mask and product included.
+fn row_gradient(row: &[f32], scale: &[f32], (p, eps): (f32, f32), dx: &mut [f32]) {
+    let gradient = |x: [f32; LANES], k: [f32; LANES]| {
+        let (x, eps) = (f32x8::new(x), f32x8::splat(eps));
+        let slope = (x.max(eps).ln() * f32x8::splat(p - 1.0)).exp() * f32x8::new(k);
+        x.simd_ge(eps).bitselect(slope, f32x8::ZERO).to_array()
+    };
+    let chunks = row.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for ((x, k), d) in chunks
+        .zip(scale.chunks_exact(LANES))
+        .zip(dx.chunks_exact_mut(LANES))
+    {
+        let lanes = |v: &[f32]| v.try_into().expect("a chunk of LANES values");
+        d.copy_from_slice(&gradient(lanes(x), lanes(k)));
+    }
+    if !tail.is_empty() {
+        let start = row.len() - tail.len();
+        let (mut x, mut k) = ([1.0; LANES], [0.0; LANES]);
+        x[..tail.len()].copy_from_slice(tail);
+        k[..tail.len()].copy_from_slice(&scale[start..]);
+        dx[start..].copy_from_slice(&gradient(x, k)[..tail.len()]);
+    }
+}
+
 /// Per channel of one cloud, Σ v and Σ v·ln x' over its rows ([`row_powers`]), in f32 over
 /// groups of [`GROUP`] rows, the groups added in f64.
 fn cloud_sums(xs: &[f32], c: usize, rows: &[usize], power: (f32, f32)) -> (Vec<f64>, Vec<f64>) {
@@ -285,7 +311,7 @@ impl CloudPoolOps for Flex {
         let (xs, ys, gs) = (values(&x), values(&output), values(&grad));
         let (powers, logs) = values(&sums).split_at(ys.len());
         let (p, eps) = (scalar(&p), eps as f32);
-        // y = mean^(1/p), mean = s / n, s = Σ v: ∂y/∂x = y · x'^(p−1) / s where x ≥ eps, and
+        // y = mean^(1/p), mean = s / n, s = Σ v: ∂y/∂x = y · x^(p−1) / s where x ≥ eps, and
         // ∂y/∂p = y · (Σ v·ln x' / (p·s) − ln(mean) / p²).
         let per_cloud: Vec<(Vec<f32>, f64)> = clouds
             .rows
@@ -311,18 +337,7 @@ impl CloudPoolOps for Flex {
             .par_chunks_mut(c)
             .zip(xs.par_chunks(c))
             .zip(&clouds.cloud_of_row)
-            .for_each_init(
-                || (vec![0.0f32; c], vec![0.0f32; c]),
-                |(v, l), ((dx, xr), &b)| {
-                    row_powers(xr, (p, eps), v, l);
-                    let scale = &per_cloud[b].0;
-                    for (((d, &x), &k), &v) in dx.iter_mut().zip(xr).zip(scale).zip(v.iter()) {
-                        if x >= eps {
-                            *d = k * v / x;
-                        }
-                    }
-                },
-            );
+            .for_each(|((dx, xr), &b)| row_gradient(xr, &per_cloud[b].0, (p, eps), dx));
         // Summed in cloud order, so the result does not depend on how threads split the work.
         let p_grad = per_cloud.iter().map(|(_, g)| g).sum::<f64>() as f32;
         (

@@ -15,20 +15,9 @@ use burn::nn::{Initializer, Linear};
 use burn::tensor::{Device, IndexingUpdateOp, Tensor};
 use std::sync::Arc;
 
-/// The operations' names in `ccl bench --profile`: a convolution with a kernel, its transpose,
-/// and a product of every row with one matrix (a 1×1 convolution or a linear layer).
-pub const CONVOLUTION: &str = "sparse convolution";
-pub const TRANSPOSED: &str = "sparse transposed convolution";
-pub const ROWS: &str = "row product (1×1 convolution, linear)";
-
 /// out[o] = Σ_δ in[o + δ] · W_δ over the pairs of `map`; `weight`: [k³, C_in, C_out].
-fn convolve(
-    features: Tensor<2>,
-    weight: Tensor<3>,
-    map: &KernelMap,
-    name: &'static str,
-) -> Tensor<2> {
-    profile::operation(name, || {
+fn convolve(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) -> Tensor<2> {
+    profile::operation(map.pairs.names()[0], || {
         let [_, cin, cout] = weight.dims();
         profile::product(map.pairs.count(), cin, cout);
         if fused::serves(&features) {
@@ -70,7 +59,8 @@ pub(crate) fn composed(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) 
 /// itself (a matmul into a fresh buffer, AVX-512 where the CPU has it), where flex's own
 /// matmul runs AVX2 kernels into a zeroed buffer that it then copies.
 pub fn rows_times(features: Tensor<2>, weight: Tensor<2>) -> Tensor<2> {
-    profile::operation(ROWS, || {
+    let [name, ..] = Pairs::identity(0).names();
+    profile::operation(name, || {
         let ([rows, inner], [_, columns]) = (features.dims(), weight.dims());
         profile::product(rows, inner, columns);
         if fused::serves(&features) {
@@ -109,7 +99,7 @@ pub fn sparse_conv(
     };
     let map = profile::operation("kernel maps", || x.context.map(x.stride, kernel, kind));
     SparseTensor {
-        features: convolve(x.features.clone(), weight, &map, CONVOLUTION),
+        features: convolve(x.features.clone(), weight, &map),
         stride: x.stride * stride as i32,
         context: x.context.clone(),
     }
@@ -125,7 +115,7 @@ pub fn sparse_conv_transpose(x: &SparseTensor, weight: Tensor<3>, kernel: usize)
         x.context.map(x.stride, kernel, MapKind::Up)
     });
     SparseTensor {
-        features: convolve(x.features.clone(), weight, &map, TRANSPOSED),
+        features: convolve(x.features.clone(), weight, &map),
         stride: x.stride / 2,
         context: x.context.clone(),
     }

@@ -284,14 +284,15 @@ impl<B: SparseConvOps> Backward<B, 2> for SparseConvBackward {
         let [node_features, node_weight] = ops.parents;
         let grad = grads.consume::<B>(&ops.node);
         let (features, weight, pairs) = ops.state;
+        let [_, input_gradient, weight_gradient] = pairs.names();
         if let Some(node) = node_weight {
-            let value = profile::operation("sparse convolution: weight gradient", || {
+            let value = profile::operation(weight_gradient, || {
                 B::sparse_convolve_weight_grad(features, pairs.clone(), grad.clone())
             });
             grads.register::<B>(node.id, value);
         }
         if let Some(node) = node_features {
-            let value = profile::operation("sparse convolution: input gradient", || {
+            let value = profile::operation(input_gradient, || {
                 B::sparse_convolve_features_grad(weight, pairs, grad)
             });
             grads.register::<B>(node.id, value);

@@ -126,6 +126,44 @@ impl Pairs {
         }
     }
 
+    /// What `ccl bench --profile` calls this map's convolution, its input's gradient and its
+    /// weight's, from the map's shape: the kernel's volume, and whether rows are lost
+    /// (stride 2) or gained (transposed).
+    pub fn names(&self) -> [&'static str; 3] {
+        match (self.offsets.len(), self.in_len.cmp(&self.out_len)) {
+            (1, _) => [
+                "row product (1×1 convolution, linear)",
+                "row product: input gradient",
+                "row product: weight gradient",
+            ],
+            (8, std::cmp::Ordering::Less) => [
+                "sparse transposed convolution 2³",
+                "sparse transposed convolution 2³: input gradient",
+                "sparse transposed convolution 2³: weight gradient",
+            ],
+            (8, _) => [
+                "sparse convolution 2³ stride 2",
+                "sparse convolution 2³ stride 2: input gradient",
+                "sparse convolution 2³ stride 2: weight gradient",
+            ],
+            (27, _) => [
+                "sparse convolution 3³",
+                "sparse convolution 3³: input gradient",
+                "sparse convolution 3³: weight gradient",
+            ],
+            (125, _) => [
+                "sparse convolution 5³",
+                "sparse convolution 5³: input gradient",
+                "sparse convolution 5³: weight gradient",
+            ],
+            _ => [
+                "sparse convolution",
+                "sparse convolution: input gradient",
+                "sparse convolution: weight gradient",
+            ],
+        }
+    }
+
     /// Number of (input, output, offset) pairs: the rows of the convolution's products.
     pub fn count(&self) -> usize {
         self.offsets.iter().map(|(i, _)| i.len()).sum()
