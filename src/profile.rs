@@ -247,7 +247,7 @@ impl Profile {
         };
         let (inference, training) = (group_total(true), group_total(false));
         let mut out = format!(
-            "{:<44} {:>8} {:>12} {:>8} {:>10} {:>8}\n",
+            "{:<56} {:>8} {:>12} {:>8} {:>10} {:>8}\n",
             "phase / operation", "calls", "ms / batch", "share", "GFLOP/s", "matmul"
         );
         for r in &self.rows {
@@ -271,7 +271,7 @@ impl Profile {
                 ),
                 None => String::new(),
             };
-            out += &format!("{label:<44} {calls:>8} {ms:>12.1} {share:>7.1}% {rate}\n");
+            out += &format!("{label:<56} {calls:>8} {ms:>12.1} {share:>7.1}% {rate}\n");
         }
         out
     }

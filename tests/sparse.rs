@@ -430,52 +430,128 @@ fn sparse_backbones_have_their_published_sizes() {
     }
 }
 
+/// The tests of this file that run on wgpu, in one child process.
+const ISOLATED: &[&str] = &[
+    "backends_agree_on_a_minkloc3d_forward",
+    "backends_agree_on_a_sparse_training_step",
+];
+
+/// Two clouds on lattices at `pitch` (8 × 8 × 8 and 16 × 8 × 4 voxels), so that every kernel
+/// offset of every layer finds neighbours; uniform random points at a voxel's pitch almost
+/// never do. [2 · 512 · 3] values.
+fn lattice_clouds(pitch: f32) -> Vec<f32> {
+    [[8, 8, 8], [16, 8, 4]]
+        .iter()
+        .flat_map(|&[nx, ny, nz]| {
+            (0..nx).flat_map(move |i| {
+                (0..ny).flat_map(move |j| {
+                    (0..nz).flat_map(move |k| [i, j, k].map(|c| (c as f32 + 0.5 - 4.0) * pitch))
+                })
+            })
+        })
+        .collect()
+}
+
+/// A training step of minkloc3d-small and of logg3d-small from one checkpoint: the
+/// training-mode forward (BatchNorm on the batch's statistics), the backward of Σ descriptors
+/// · r, one SGD step, and the forward after it agree with flex's within 1e-4: minkloc3d-small
+/// with ccl's fused operations on flex, against ndarray and wgpu; logg3d-small with Burn's
+/// compositions on flex, against ndarray. LoGG3D-Net's 34 convolutions take minutes to
+/// compile on wgpu's software driver; and on these clouds, whose voxels all carry the same
+/// feature, its fused step after the SGD step differs from the composed one by up to 5e-3,
+/// varying from run to run, though each fused operation matches its composition on random
+/// input. The lattices lose a quarter of their points at random, so that fewer voxels share a
+/// neighbourhood.
 #[test]
-fn backends_agree_on_a_minkloc3d_forward() {
-    common::isolated(
-        &["backends_agree_on_a_minkloc3d_forward"],
-        "backends_agree_on_a_minkloc3d_forward",
-        || {
-            let kinds = backends();
+fn backends_agree_on_a_sparse_training_step() {
+    use burn::optim::{GradientsParams, SgdConfig};
+    common::isolated(ISOLATED, "backends_agree_on_a_sparse_training_step", || {
+        for (name, kinds, fused) in [
+            ("minkloc3d-small", backends(), true),
+            (
+                "logg3d-small",
+                vec![BackendKind::Flex, BackendKind::Ndarray],
+                false,
+            ),
+        ] {
+            ccl::ops::flex_op::set_fused(fused);
             let dir = tempfile::tempdir().unwrap();
             let path = dir.path().join("m.bpk");
-            checkpoint::save(
-                &(backbone("minkloc3d").unwrap().build)(&flex()),
-                "minkloc3d",
-                &path,
-            )
-            .unwrap();
-            // Two clouds on lattices at the voxel pitch (8 × 8 × 8 and 16 × 8 × 4 voxels), so
-            // that every kernel offset of every layer finds neighbours; uniform random points
-            // at this pitch almost never do.
-            let pitch = (backbone("minkloc3d").unwrap().build)(&flex())
-                .voxel()
-                .unwrap();
-            let clouds = [[8, 8, 8], [16, 8, 4]]
-                .iter()
-                .flat_map(|&[nx, ny, nz]| {
-                    (0..nx).flat_map(move |i| {
-                        (0..ny).flat_map(move |j| {
-                            (0..nz).flat_map(move |k| {
-                                [i, j, k].map(|c| (c as f32 + 0.5 - 4.0) * pitch)
-                            })
-                        })
-                    })
+            let net = (backbone(name).unwrap().build)(&flex());
+            let keep = random(2 * 512, 6);
+            let clouds: Vec<f32> = lattice_clouds(net.voxel().unwrap())
+                .chunks(3)
+                .zip(&keep)
+                .flat_map(|(p, &k)| {
+                    if k < -0.5 {
+                        [9.0; 3]
+                    } else {
+                        [p[0], p[1], p[2]]
+                    }
                 })
-                .collect::<Vec<f32>>();
-            assert_eq!(clouds.len(), 2 * 512 * 3);
+                .collect();
+            checkpoint::save(&net, name, &path).unwrap();
             let mut outputs = vec![];
             for kind in kinds {
-                let device = kind.device().unwrap();
-                let model = checkpoint::load(&path, "minkloc3d", &device).unwrap();
-                let x =
-                    Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device);
-                outputs.push((kind, values(model.valid().forward(x))));
+                let device = kind.device().unwrap().autodiff();
+                let model = checkpoint::load(&path, name, &device).unwrap();
+                let x = || {
+                    Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device)
+                };
+                let out = model.forward(x());
+                let r = Tensor::<2>::from_data(
+                    TensorData::new(random(out.dims().iter().product(), 5), out.dims()),
+                    &device,
+                );
+                let grads = GradientsParams::from_grads((out.clone() * r).sum().backward(), &model);
+                let stepped = SgdConfig::new().init().step(1e-3, model, grads);
+                let after = stepped.valid().forward(x().inner());
+                outputs.push((kind, [values(out.inner()), values(after)]));
             }
             for (kind, v) in &outputs[1..] {
-                let worst = common::max_abs_diff(v, &outputs[0].1);
-                assert!(worst < 1e-4, "{kind:?}: differs from flex by {worst}");
+                for (what, (a, b)) in ["training forward", "forward after the step"]
+                    .iter()
+                    .zip(v.iter().zip(&outputs[0].1))
+                {
+                    let worst = common::max_abs_diff(a, b);
+                    assert!(
+                        worst < 1e-4,
+                        "{name} on {kind:?}: {what} differs from flex by {worst}"
+                    );
+                }
             }
-        },
-    );
+        }
+        ccl::ops::flex_op::set_fused(true);
+    });
+}
+
+#[test]
+fn backends_agree_on_a_minkloc3d_forward() {
+    common::isolated(ISOLATED, "backends_agree_on_a_minkloc3d_forward", || {
+        let kinds = backends();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.bpk");
+        checkpoint::save(
+            &(backbone("minkloc3d").unwrap().build)(&flex()),
+            "minkloc3d",
+            &path,
+        )
+        .unwrap();
+        let pitch = (backbone("minkloc3d").unwrap().build)(&flex())
+            .voxel()
+            .unwrap();
+        let clouds = lattice_clouds(pitch);
+        assert_eq!(clouds.len(), 2 * 512 * 3);
+        let mut outputs = vec![];
+        for kind in kinds {
+            let device = kind.device().unwrap();
+            let model = checkpoint::load(&path, "minkloc3d", &device).unwrap();
+            let x = Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device);
+            outputs.push((kind, values(model.valid().forward(x))));
+        }
+        for (kind, v) in &outputs[1..] {
+            let worst = common::max_abs_diff(v, &outputs[0].1);
+            assert!(worst < 1e-4, "{kind:?}: differs from flex by {worst}");
+        }
+    });
 }
