@@ -1,5 +1,7 @@
-//! `ccl export`: a benchmark's drive as a robot recording.
+//! `ccl export`: a benchmark's drive as a robot recording; a checkpoint's weights as
+//! safetensors for PyTorch.
 
+use crate::model::{checkpoint, weights};
 use crate::ros::export_sequence;
 use crate::ros::mcap::Compression;
 use std::path::PathBuf;
@@ -20,16 +22,37 @@ pub enum Command {
         #[arg(long, default_value_t = 1)]
         repeat: usize,
     },
+    /// A checkpoint's weights as safetensors, under PyTorch's names and layouts
+    /// (docs/datasets.md shows loading them in Python).
+    Safetensors {
+        /// The checkpoint (`.bpk`, with its `.json` sidecar naming the backbone)
+        checkpoint: PathBuf,
+        /// The file to write (.safetensors)
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 impl Command {
     pub fn run(self) -> anyhow::Result<()> {
-        let Command::Mcap {
-            sequence,
-            out,
-            compression,
-            repeat,
-        } = self;
+        let (sequence, out, compression, repeat) = match self {
+            Command::Mcap {
+                sequence,
+                out,
+                compression,
+                repeat,
+            } => (sequence, out, compression, repeat),
+            Command::Safetensors {
+                checkpoint: path,
+                out,
+            } => {
+                let name = checkpoint::meta(&path)?.backbone;
+                let model = checkpoint::load(&path, &name, &burn::tensor::Device::flex())?;
+                weights::export_safetensors(&model, &name, &out)?;
+                println!("wrote {}: backbone {name}", out.display());
+                return Ok(());
+            }
+        };
         let start = std::time::Instant::now();
         let r = export_sequence(&sequence, &out, compression, repeat)?;
         println!(

@@ -11,6 +11,7 @@ pub mod data;
 pub mod eval;
 pub mod export;
 pub mod generate;
+pub mod import;
 pub mod index;
 pub mod ingest;
 pub mod localize;
@@ -63,9 +64,12 @@ pub enum Command {
     /// Read a robot recording into an environment.
     #[command(subcommand)]
     Ingest(ingest::Command),
-    /// Write a MulRan-layout sequence as a robot recording.
+    /// Write a MulRan-layout sequence as a robot recording, or a checkpoint as safetensors.
     #[command(subcommand)]
     Export(export::Command),
+    /// Read PyTorch or safetensors weights into a checkpoint of a registered backbone.
+    #[command(subcommand)]
+    Import(import::Command),
     /// mR@1, mIR@1, F and tracker F of a recall matrix file.
     Metrics(metrics::Args),
     /// How much of a transfer matrix's gap each realism mechanism accounts for.
@@ -86,6 +90,7 @@ impl Cli {
             Command::Localize(a) => a.run(),
             Command::Ingest(c) => c.run(),
             Command::Export(c) => c.run(),
+            Command::Import(c) => c.run(),
             Command::Metrics(a) => a.run(),
             Command::CompareTransfer(a) => a.run(),
         }

@@ -14,6 +14,7 @@ pub mod netvlad;
 pub mod pointnet;
 pub mod prompt;
 pub mod summary;
+pub mod weights;
 
 use crate::error::{Error, Result};
 use burn::module::Module;

@@ -1,0 +1,166 @@
+//! Weights across the PyTorch divide, through burn-store: a backbone's parameters written as
+//! safetensors under the names and layouts PyTorch gives the same layers (a Linear's weight
+//! [out, in], BatchNorm's `weight` and `bias`), and a safetensors file or a PyTorch state
+//! dict (`torch.save`) read back into a registered backbone, every tensor checked.
+//!
+//! Names are the module paths of ccl's networks (`blocks.0.conv1.weight`); a sparse
+//! convolution's weight is [k³, C_in, C_out] with the offsets x-major, z fastest
+//! ([`crate::ops::sparse::kernel_map::offsets`]), MinkowskiEngine's layout.
+
+use super::{backbone, Backbone};
+use crate::error::{Error, Result};
+use burn::module::Module;
+use burn::store::{
+    ApplyResult, BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore,
+    SafetensorsStore,
+};
+use burn::tensor::Device;
+use std::path::Path;
+
+/// The safetensors metadata key that names the backbone a file's weights belong to.
+pub const BACKBONE_KEY: &str = "ccl_backbone";
+
+/// Tensors PyTorch keeps that ccl's networks have no counterpart for and need not: BatchNorm's
+/// count of batches seen (ccl's BatchNorm uses a fixed momentum, as PyTorch does by default).
+fn ignorable(key: &str) -> bool {
+    key.ends_with("num_batches_tracked")
+}
+
+/// Writes `model`'s evaluation-mode parameters to `path` as safetensors with PyTorch's names and
+/// layouts, the backbone's name in the metadata; atomically.
+pub fn export_safetensors(model: &Backbone, name: &str, path: &Path) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    let tmp = path.with_extension("safetensors.tmp");
+    let mut store = SafetensorsStore::from_file(&tmp)
+        .with_to_adapter(BurnToPyTorchAdapter)
+        .skip_enum_variants(true)
+        .metadata(BACKBONE_KEY, name);
+    model
+        .valid()
+        .save_into(&mut store)
+        .map_err(|e| Error::format(path, format!("cannot write safetensors: {e}")))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// The two files `import` reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// A PyTorch file written by `torch.save` (a state dict, or a dict holding one under
+    /// `state_dict`).
+    Pytorch,
+    Safetensors,
+}
+
+/// Backbone `name` on `device` with the weights of `path`, every parameter and BatchNorm
+/// statistic of the network found there with its shape. The first tensor the network lacks,
+/// the first one of the file it has no place for, or the first shape that differs is the error.
+pub fn import(path: &Path, format: Format, name: &str, device: &Device) -> Result<Backbone> {
+    let entry = backbone(name)?;
+    if !path.is_file() {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        ));
+    }
+    let mut model = (entry.build)(device);
+    let result = match format {
+        Format::Safetensors => {
+            if let Some(found) = safetensors_backbone(path)? {
+                if found != name {
+                    return Err(Error::format(
+                        path,
+                        format!("holds backbone `{found}`'s weights, not `{name}`'s"),
+                    ));
+                }
+            }
+            let mut store = SafetensorsStore::from_file(path)
+                .with_from_adapter(PyTorchToBurnAdapter)
+                .skip_enum_variants(true)
+                .allow_partial(true)
+                .validate(false);
+            model
+                .load_from(&mut store)
+                .map_err(|e| unreadable(path, e))?
+        }
+        Format::Pytorch => {
+            let first = model
+                .load_from(&mut pytorch_store(path, None))
+                .map_err(|e| unreadable(path, e))?;
+            if first.applied.is_empty() {
+                // A checkpoint dict holding the state dict under `state_dict`, as training
+                // scripts often save it.
+                let mut nested = (entry.build)(device);
+                match nested.load_from(&mut pytorch_store(path, Some("state_dict"))) {
+                    Ok(result) if !result.applied.is_empty() => {
+                        model = nested;
+                        result
+                    }
+                    _ => first,
+                }
+            } else {
+                first
+            }
+        }
+    };
+    check(path, name, &result)?;
+    Ok(model)
+}
+
+/// A PyTorch file's store, its state dict at the top level or under `key` (the store applies
+/// PyTorch's layouts itself).
+fn pytorch_store(path: &Path, key: Option<&str>) -> PytorchStore {
+    let store = PytorchStore::from_file(path)
+        .skip_enum_variants(true)
+        .allow_partial(true)
+        .validate(false);
+    match key {
+        Some(key) => store.with_top_level_key(key),
+        None => store,
+    }
+}
+
+fn unreadable(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::format(path, format!("not a readable weights file: {e}"))
+}
+
+/// The backbone named in a safetensors file's metadata, if any.
+fn safetensors_backbone(path: &Path) -> Result<Option<String>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| Error::format(path, format!("not a safetensors file: {e}")))?;
+    Ok(meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(BACKBONE_KEY).cloned()))
+}
+
+/// One line for the first problem of a load: a shape that differs, a tensor the network lacks,
+/// one the file has no place for.
+fn check(path: &Path, name: &str, result: &ApplyResult) -> Result<()> {
+    if let Some(e) = result.errors.first() {
+        return Err(Error::format(path, format!("backbone `{name}`: {e}")));
+    }
+    if let Some((key, _)) = result.missing.first() {
+        return Err(Error::format(
+            path,
+            format!(
+                "backbone `{name}` needs `{key}`, which the file lacks ({} of {} missing)",
+                result.missing.len(),
+                result.missing.len() + result.applied.len()
+            ),
+        ));
+    }
+    let unexpected: Vec<&String> = result.unused.iter().filter(|k| !ignorable(k)).collect();
+    if let Some(key) = unexpected.first() {
+        return Err(Error::format(
+            path,
+            format!(
+                "`{key}` has no place in backbone `{name}` ({} such tensors)",
+                unexpected.len()
+            ),
+        ));
+    }
+    Ok(())
+}
