@@ -18,7 +18,11 @@ fn flex() -> Device {
 }
 
 fn fixture() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/weights/pointnetvlad-small.pth")
+    fixtures().join("pointnetvlad-small.pth")
+}
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/weights")
 }
 
 /// The fixture's values, as bench/torch_weights.py writes them: value i of tensor `name`
@@ -89,7 +93,14 @@ fn describe(model: &Backbone, points: usize) -> Vec<f32> {
 
 #[test]
 fn a_pytorch_state_dict_lands_on_the_right_parameters_in_the_right_layouts() {
-    let model = import(&fixture(), Format::Pytorch, "pointnetvlad-small", &flex()).unwrap();
+    let model = import(
+        &fixture(),
+        Format::Pytorch,
+        "pointnetvlad-small",
+        None,
+        &flex(),
+    )
+    .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("p.safetensors");
     export_safetensors(&model, "pointnetvlad-small", &out).unwrap();
@@ -109,6 +120,33 @@ fn a_pytorch_state_dict_lands_on_the_right_parameters_in_the_right_layouts() {
     assert_eq!(exported["feature_transform.out.weight"].0, [256, 64]);
 }
 
+/// jac99/MinkLoc3D's names (MinkowskiEngine layers, `num_batches_tracked` counters) come in
+/// through the release's key map: every tensor consumed, each on ccl's parameter of that
+/// name, every value (so every kernel offset) in its place.
+#[test]
+fn a_minkloc3d_release_state_dict_comes_in_through_its_key_map() {
+    use ccl::model::weights::release;
+    let file = fixtures().join("minkloc3d-small-release.pth");
+    let r = release("minkloc3d", "minkloc3d-small").unwrap();
+    let model = import(&file, Format::Pytorch, "minkloc3d-small", Some(r), &flex()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.safetensors");
+    export_safetensors(&model, "minkloc3d-small", &out).unwrap();
+    let exported = tensors(&out);
+    assert_eq!(exported.len(), 59);
+    for (name, (shape, values)) in &exported {
+        assert_eq!(values, &pattern(name, values.len()), "{name} {shape:?}");
+    }
+    assert_eq!(exported["conv0.weight"].0, [125, 1, 32]);
+    // Without the key map the names do not fit; the map is for MinkLoc3D's architecture only.
+    let Err(e) = import(&file, Format::Pytorch, "minkloc3d-small", None, &flex()) else {
+        panic!("release names accepted as ccl's")
+    };
+    assert!(e.to_string().contains("needs `blocks.0.bn1.bias`"), "{e}");
+    assert!(release("minkloc3d", "logg3d-small").is_err());
+    assert!(release("pointnetvlad", "pointnetvlad-small").is_err());
+}
+
 #[test]
 fn safetensors_exports_load_back_bit_identically() {
     for name in ["pointnetvlad-small", "minkloc3d-small", "logg3d-small"] {
@@ -117,7 +155,7 @@ fn safetensors_exports_load_back_bit_identically() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("w.safetensors");
         export_safetensors(&model, name, &out).unwrap();
-        let back = import(&out, Format::Safetensors, name, &flex()).unwrap();
+        let back = import(&out, Format::Safetensors, name, None, &flex()).unwrap();
         assert_eq!(back.num_params(), model.num_params(), "{name}");
         assert_eq!(
             describe(&back, entry.points),
@@ -131,7 +169,7 @@ fn safetensors_exports_load_back_bit_identically() {
 fn bad_weight_files_are_refused_naming_the_file_and_the_first_offending_tensor() {
     let dir = tempfile::tempdir().unwrap();
     let err = |path: &Path, format, name: &str| {
-        let Err(e) = import(path, format, name, &flex()) else {
+        let Err(e) = import(path, format, name, None, &flex()) else {
             panic!("{} was accepted as {name}", path.display())
         };
         let e = e.to_string();

@@ -16,6 +16,14 @@ pub struct Source {
     /// The checkpoint to write (`.bpk`, and its `.json` sidecar)
     #[arg(long)]
     out: PathBuf,
+    /// The published release whose tensor names the file has, renamed to ccl's on the way
+    /// in (`minkloc3d`: jac99/MinkLoc3D); without it, the file has ccl's names
+    #[arg(long, value_parser = releases())]
+    release: Option<String>,
+}
+
+fn releases() -> clap::builder::PossibleValuesParser {
+    clap::builder::PossibleValuesParser::new(weights::RELEASES.iter().map(|r| r.name))
 }
 
 #[derive(clap::Subcommand)]
@@ -36,8 +44,12 @@ impl Command {
         if s.out == s.file {
             anyhow::bail!("{}: --out would overwrite the file read", s.out.display());
         }
+        let release = match &s.release {
+            Some(r) => Some(weights::release(r, &s.backbone)?),
+            None => None,
+        };
         let device = burn::tensor::Device::flex();
-        let model = weights::import(&s.file, format, &s.backbone, &device)?;
+        let model = weights::import(&s.file, format, &s.backbone, release, &device)?;
         checkpoint::save(&model, &s.backbone, &s.out)?;
         println!(
             "wrote {}: backbone {}, {} parameters from {}",

@@ -5,7 +5,8 @@
 //!
 //! Names are the module paths of ccl's networks (`blocks.0.conv1.weight`); a sparse
 //! convolution's weight is [k³, C_in, C_out] with the offsets x-major, z fastest
-//! ([`crate::ops::sparse::kernel_map::offsets`]), MinkowskiEngine's layout.
+//! ([`crate::ops::sparse::kernel_map::offsets`]), MinkowskiEngine's layout. A published
+//! release that names its tensors otherwise has a [`Release`]: its keys renamed on import.
 
 use super::{backbone, Backbone};
 use crate::error::{Error, Result};
@@ -24,6 +25,66 @@ pub const BACKBONE_KEY: &str = "ccl_backbone";
 /// count of batches seen (ccl's BatchNorm uses a fixed momentum, as PyTorch does by default).
 fn ignorable(key: &str) -> bool {
     key.ends_with("num_batches_tracked")
+}
+
+/// A published release's names for a backbone's tensors: regular expressions over the file's
+/// keys and their replacements, ccl's module paths.
+pub struct Release {
+    pub name: &'static str,
+    pub description: &'static str,
+    /// The registered backbones whose architecture the release's network has.
+    pub backbones: &'static [&'static str],
+    pub keys: &'static [(&'static str, &'static str)],
+}
+
+/// The releases `ccl import --release` knows.
+pub const RELEASES: &[Release] = &[Release {
+    name: "minkloc3d",
+    description:
+        "MinkLoc3D (jac99/MinkLoc3D): MinkowskiEngine layers, `torch.save(model.state_dict())`",
+    backbones: &["minkloc3d", "minkloc3d-small"],
+    keys: &[
+        (r"^backbone\.conv0\.kernel$", "conv0.weight"),
+        (r"^backbone\.bn0\.bn\.(.+)$", "bn0.$1"),
+        (r"^backbone\.convs\.(\d+)\.kernel$", "down.$1.weight"),
+        (r"^backbone\.bn\.(\d+)\.bn\.(.+)$", "down_bn.$1.$2"),
+        (
+            r"^backbone\.blocks\.(\d+)\.0\.conv(\d)\.kernel$",
+            "blocks.$1.conv$2.weight",
+        ),
+        (
+            r"^backbone\.blocks\.(\d+)\.0\.norm(\d)\.bn\.(.+)$",
+            "blocks.$1.bn$2.$3",
+        ),
+        (
+            r"^backbone\.blocks\.(\d+)\.0\.downsample\.0\.kernel$",
+            "blocks.$1.shortcut.0.weight",
+        ),
+        (
+            r"^backbone\.blocks\.(\d+)\.0\.downsample\.1\.bn\.(.+)$",
+            "blocks.$1.shortcut.1.$2",
+        ),
+        // The lateral 1×1 of the coarsest level, then the one of the level above it.
+        (r"^backbone\.conv1x1\.0\.kernel$", "top.weight"),
+        (r"^backbone\.conv1x1\.1\.kernel$", "lateral.weight"),
+        (r"^backbone\.tconvs\.0\.kernel$", "up.weight"),
+        (r"^pooling\.p$", "pool.p"),
+    ],
+}];
+
+/// The release named `name`, for backbone `backbone`.
+pub fn release(name: &str, backbone: &str) -> Result<&'static Release> {
+    let r = RELEASES.iter().find(|r| r.name == name).ok_or_else(|| {
+        let known: Vec<_> = RELEASES.iter().map(|r| r.name).collect();
+        Error::Invalid(format!("no release `{name}` (known: {})", known.join(", ")))
+    })?;
+    if !r.backbones.contains(&backbone) {
+        return Err(Error::Invalid(format!(
+            "release `{name}` is a {} network, not `{backbone}`",
+            r.backbones.join(" or ")
+        )));
+    }
+    Ok(r)
 }
 
 /// Writes `model`'s evaluation-mode parameters to `path` as safetensors with PyTorch's names and
@@ -56,8 +117,15 @@ pub enum Format {
 /// Backbone `name` on `device` with the weights of `path`, every parameter and BatchNorm
 /// statistic of the network found there with its shape. The first tensor the network lacks,
 /// the first one of the file it has no place for, or the first shape that differs is the error.
-pub fn import(path: &Path, format: Format, name: &str, device: &Device) -> Result<Backbone> {
+pub fn import(
+    path: &Path,
+    format: Format,
+    name: &str,
+    release: Option<&Release>,
+    device: &Device,
+) -> Result<Backbone> {
     let entry = backbone(name)?;
+    let keys = release.map_or(&[][..], |r| r.keys);
     if !path.is_file() {
         return Err(Error::io(
             path,
@@ -80,19 +148,22 @@ pub fn import(path: &Path, format: Format, name: &str, device: &Device) -> Resul
                 .skip_enum_variants(true)
                 .allow_partial(true)
                 .validate(false);
+            for (from, to) in keys {
+                store = store.with_key_remapping(*from, *to);
+            }
             model
                 .load_from(&mut store)
                 .map_err(|e| unreadable(path, e))?
         }
         Format::Pytorch => {
             let first = model
-                .load_from(&mut pytorch_store(path, None))
+                .load_from(&mut pytorch_store(path, None, keys))
                 .map_err(|e| unreadable(path, e))?;
             if first.applied.is_empty() {
                 // A checkpoint dict holding the state dict under `state_dict`, as training
                 // scripts often save it.
                 let mut nested = (entry.build)(device);
-                match nested.load_from(&mut pytorch_store(path, Some("state_dict"))) {
+                match nested.load_from(&mut pytorch_store(path, Some("state_dict"), keys)) {
                     Ok(result) if !result.applied.is_empty() => {
                         model = nested;
                         result
@@ -110,11 +181,14 @@ pub fn import(path: &Path, format: Format, name: &str, device: &Device) -> Resul
 
 /// A PyTorch file's store, its state dict at the top level or under `key` (the store applies
 /// PyTorch's layouts itself).
-fn pytorch_store(path: &Path, key: Option<&str>) -> PytorchStore {
-    let store = PytorchStore::from_file(path)
+fn pytorch_store(path: &Path, key: Option<&str>, keys: &[(&str, &str)]) -> PytorchStore {
+    let mut store = PytorchStore::from_file(path)
         .skip_enum_variants(true)
         .allow_partial(true)
         .validate(false);
+    for (from, to) in keys {
+        store = store.with_key_remapping(*from, *to);
+    }
     match key {
         Some(key) => store.with_top_level_key(key),
         None => store,
@@ -143,6 +217,13 @@ fn check(path: &Path, name: &str, result: &ApplyResult) -> Result<()> {
         return Err(Error::format(path, format!("backbone `{name}`: {e}")));
     }
     if let Some((key, _)) = result.missing.first() {
+        // Named as the file would name it: BatchNorm's `gamma` and `beta` are PyTorch's
+        // `weight` and `bias`.
+        let key = key
+            .strip_suffix(".gamma")
+            .map(|k| format!("{k}.weight"))
+            .or_else(|| key.strip_suffix(".beta").map(|k| format!("{k}.bias")))
+            .unwrap_or_else(|| key.clone());
         return Err(Error::format(
             path,
             format!(
