@@ -3,6 +3,7 @@
 
 mod common;
 
+use burn::tensor::Device;
 use ccl::backend::BackendKind;
 use ccl::experiment::runner::{run, RunOptions};
 use std::path::{Path, PathBuf};
@@ -25,6 +26,7 @@ fn options(tmp: &Path, out: &str) -> RunOptions {
         seeds: vec![],
         variants: vec![],
         shard: None,
+        safetensors: false,
     }
 }
 
@@ -68,7 +70,39 @@ fn smoke_experiment_runs_resumes_and_refuses_changes() {
     let mut alone = options(elsewhere.path(), "alone");
     alone.data_root = tmp.path().join("data");
     alone.variants = vec!["lifelongpr".into()];
+    alone.safetensors = true;
     let (alone_out, trained) = run(&smoke_experiment(), &alone).unwrap();
+    // Each trained step's backbone beside its checkpoint as safetensors, the same weights.
+    for k in 0..4 {
+        let step = alone_out.join(format!("cells/lifelongpr__pointnetvlad-small__s1/step{k}"));
+        let exported = ccl::model::weights::import(
+            &step.with_extension("safetensors"),
+            ccl::model::weights::Format::Safetensors,
+            "pointnetvlad-small",
+            None,
+            &Device::flex(),
+        )
+        .unwrap();
+        let saved = ccl::model::checkpoint::load(
+            &step.with_extension("bpk"),
+            "pointnetvlad-small",
+            &Device::flex(),
+        )
+        .unwrap();
+        use burn::tensor::{Tensor, TensorData};
+        use ccl::model::Network;
+        let cloud: Vec<f32> = (0..2 * 1024 * 3)
+            .map(|i| (i % 13) as f32 / 13.0 - 0.5)
+            .collect();
+        let describe = |m: &ccl::model::Backbone| {
+            let x = Tensor::<3>::from_data(
+                TensorData::new(cloud.clone(), [2, 1024, 3]),
+                &Device::flex(),
+            );
+            m.forward(x).into_data().try_to_vec::<f32>().unwrap()
+        };
+        assert_eq!(describe(&exported), describe(&saved), "step {k}");
+    }
     let alone_log = std::fs::read_to_string(alone_out.join("log.txt")).unwrap();
     assert!(!alone_log.contains("has the settings of"), "{alone_log}");
     assert_eq!(trained[0].recall_matrix, cells[1].recall_matrix);

@@ -38,6 +38,10 @@ pub struct Args {
     /// shards may share one results folder
     #[arg(long, value_name = "K/N")]
     shard: Option<Shard>,
+    /// Also write each step's trained backbone as safetensors beside its checkpoint, under
+    /// PyTorch's names and layouts (`ccl export safetensors` converts any checkpoint later)
+    #[arg(long)]
+    safetensors: bool,
 }
 
 impl Args {
@@ -53,6 +57,7 @@ impl Args {
             data_root: PathBuf::from("data"),
             progress: true,
             shard: self.shard,
+            safetensors: self.safetensors,
         };
         let (dir, _) = runner::run(&self.experiment, &opts)?;
         // The figures too, so a finished run leaves its whole report.

@@ -21,7 +21,7 @@ use crate::learn::stream::Stream;
 use crate::model::encoder::Encoder;
 use crate::model::encoder::PROJECTION_DIM;
 use crate::model::head::ProjectionHead;
-use crate::model::{backbone, checkpoint, DESCRIPTOR_DIM};
+use crate::model::{backbone, checkpoint, weights, DESCRIPTOR_DIM};
 use crate::sim::{generate, GenerateOptions, Preset};
 use burn::module::Module;
 use burn::tensor::Device;
@@ -52,6 +52,9 @@ pub struct RunOptions {
     pub variants: Vec<String>,
     /// Train only this part of the selected cells; the others are left to other processes.
     pub shard: Option<Shard>,
+    /// Also write each trained step's backbone as safetensors beside its checkpoint
+    /// (`stepK.safetensors`, PyTorch's names and layouts).
+    pub safetensors: bool,
 }
 
 /// Where user runs go unless told otherwise: `runs/`, never over the committed references.
@@ -313,6 +316,7 @@ pub fn run(experiment: &Path, opts: &RunOptions) -> Result<(PathBuf, Vec<CellRes
                         dir: out.join("cells").join(&cell),
                         log: &log,
                         progress: opts.progress,
+                        safetensors: opts.safetensors,
                         training: training.clone(),
                         fingerprint: cell_fingerprint(&input),
                         first_step: first_step_fingerprint(&input, &envs[0].spec.name),
@@ -469,6 +473,7 @@ struct CellContext<'a> {
     dir: PathBuf,
     log: &'a Log,
     progress: bool,
+    safetensors: bool,
     /// The experiment's training settings with the variant's overrides.
     training: crate::learn::config::TrainingConfig,
     /// Everything that determines the cell's numbers (not its name), as `cell.toml`.
@@ -872,6 +877,10 @@ fn run_cell(c: &CellContext) -> Result<CellResult> {
             checkpoint::save_module(prompt, &files.prompt)?;
         }
         checkpoint::save(&learner.student.backbone, c.backbone, &files.checkpoint)?;
+        if c.safetensors {
+            let file = files.checkpoint.with_extension("safetensors");
+            weights::export_safetensors(&learner.student.backbone, c.backbone, &file)?;
+        }
         // Continue from the saved checkpoint, so an interrupted and resumed run is identical.
         learner.student = load_encoder(c, k)?;
         let model = learner.student.valid();
