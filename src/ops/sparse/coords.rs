@@ -56,6 +56,9 @@ pub struct CoordSet {
     pub coords: Vec<Coord>,
     /// (key, row) of every coordinate, ascending by key: kernel maps merge-join these.
     pub sorted: Vec<(u64, u32)>,
+    /// For a set made by [`CoordSet::downsample`]: each row of the finer set's cell here
+    /// (empty otherwise).
+    pub cell_of_finer: Vec<u32>,
 }
 
 impl CoordSet {
@@ -70,6 +73,7 @@ impl CoordSet {
             stride,
             coords,
             sorted,
+            cell_of_finer: vec![],
         }
     }
 
@@ -82,23 +86,31 @@ impl CoordSet {
     }
 
     /// unique(floor(c / 2s) · 2s): the coordinates of a stride-2 convolution's output, in
-    /// order of first appearance.
+    /// order of first appearance, with each of this set's rows' cell among them.
     pub fn downsample(&self) -> CoordSet {
         let s = 2 * self.stride;
         let mut seen = FxHashMap::default();
         let mut coords = vec![];
-        for c in &self.coords {
-            let d = [
-                c[0],
-                c[1].div_euclid(s) * s,
-                c[2].div_euclid(s) * s,
-                c[3].div_euclid(s) * s,
-            ];
-            seen.entry(key(d)).or_insert_with(|| {
-                coords.push(d);
-            });
+        let cell_of_finer = self
+            .coords
+            .iter()
+            .map(|c| {
+                let d = [
+                    c[0],
+                    c[1].div_euclid(s) * s,
+                    c[2].div_euclid(s) * s,
+                    c[3].div_euclid(s) * s,
+                ];
+                *seen.entry(key(d)).or_insert_with(|| {
+                    coords.push(d);
+                    coords.len() as u32 - 1
+                })
+            })
+            .collect();
+        CoordSet {
+            cell_of_finer,
+            ..CoordSet::new(s, coords)
         }
-        CoordSet::new(s, coords)
     }
 
     /// Row ranges of each cloud, if rows are grouped by batch (as quantisation writes them).

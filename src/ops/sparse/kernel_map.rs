@@ -249,6 +249,32 @@ impl KernelMap {
         KernelMap::from_pairs(kernel, input.len(), output.len(), host, device)
     }
 
+    /// The map of a 2³ stride-2 convolution from `input` to `output = input.downsample()`,
+    /// without a merge: each input row lies in one output cell, at the offset its position in
+    /// the cell gives. Walking the inputs in key order leaves each offset's pairs in the order
+    /// of their output keys, as [`KernelMap::build`] leaves them.
+    pub fn down(input: &CoordSet, output: &CoordSet, device: &Device) -> KernelMap {
+        assert_eq!(
+            output.cell_of_finer.len(),
+            input.len(),
+            "the output is the input's downsampling"
+        );
+        let s = input.stride;
+        let mut host = vec![(vec![], vec![]); 8];
+        for &(_, row) in &input.sorted {
+            let (c, cell) = (
+                input.coords[row as usize],
+                output.cell_of_finer[row as usize],
+            );
+            let o = output.coords[cell as usize];
+            // Offsets are x-major over {0, s}: (x, y, z) → 4x + 2y + z.
+            let k = (1..4).fold(0, |k, a| 2 * k + ((c[a] - o[a]) / s) as usize);
+            host[k].0.push(row as i64);
+            host[k].1.push(cell as i64);
+        }
+        KernelMap::from_pairs(2, input.len(), output.len(), host, device)
+    }
+
     fn from_pairs(
         kernel: usize,
         in_len: usize,
@@ -408,7 +434,13 @@ mod tests {
             } else {
                 coord_set(stride, 7)
             };
-            let map = KernelMap::build(&input, &output, kernel, &burn::tensor::Device::flex());
+            let device = burn::tensor::Device::flex();
+            let map = KernelMap::build(&input, &output, kernel, &device);
+            if down && kernel == 2 {
+                // The direct map of a stride-2 kernel is the merged one, pair for pair.
+                let direct = KernelMap::down(&input, &output, &device);
+                assert_eq!(direct.pairs.offsets, map.pairs.offsets, "stride {stride}");
+            }
             let expected = looked_up(&input, &output, kernel);
             assert!(expected.iter().map(HashSet::len).sum::<usize>() > 1000);
             for (k, ((i, o), want)) in map.pairs.offsets.iter().zip(&expected).enumerate() {

@@ -47,6 +47,9 @@ impl Context {
                 let l = self.level(stride);
                 KernelMap::build(&l, &l, kernel, &self.device)
             }
+            MapKind::Down if kernel == 2 => {
+                KernelMap::down(&self.level(stride), &self.level(2 * stride), &self.device)
+            }
             MapKind::Down => KernelMap::build(
                 &self.level(stride),
                 &self.level(2 * stride),
