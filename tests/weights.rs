@@ -147,6 +147,37 @@ fn a_minkloc3d_release_state_dict_comes_in_through_its_key_map() {
     assert!(release("pointnetvlad", "pointnetvlad-small").is_err());
 }
 
+/// The fixture's weights give, in ccl, the descriptors a PyTorch implementation of the same
+/// PointNetVLAD computes from them (bench/torch_weights.py --describe, committed beside it).
+#[test]
+fn a_pytorch_state_dict_gives_pytorchs_descriptors() {
+    let model = import(
+        &fixture(),
+        Format::Pytorch,
+        "pointnetvlad-small",
+        None,
+        &flex(),
+    )
+    .unwrap();
+    let text =
+        std::fs::read_to_string(fixtures().join("pointnetvlad-small.descriptors.json")).unwrap();
+    let torch: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let want: Vec<f32> = torch["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    let got = describe(&model, 1024);
+    assert_eq!(got.len(), want.len());
+    let worst = common::max_abs_diff(&got, &want);
+    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    assert!(
+        worst < 1e-4,
+        "differs from PyTorch by {worst} (values up to {scale})"
+    );
+}
+
 #[test]
 fn safetensors_exports_load_back_bit_identically() {
     for name in ["pointnetvlad-small", "minkloc3d-small", "logg3d-small"] {
