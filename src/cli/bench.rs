@@ -1,4 +1,5 @@
-//! `ccl bench`: how fast a backbone describes and trains, and its peak memory.
+//! `ccl bench`: how fast a backbone describes and trains, how much work that is against the
+//! machine's matmul rate, and its peak memory.
 
 use super::{write_json, BackendArg};
 
@@ -23,7 +24,8 @@ pub struct Args {
     #[arg(long)]
     unfused: bool,
     /// Print where the timed inference passes and training step go, by phase (forward and
-    /// loss, backward, optimiser step) and by ccl's own operations within each
+    /// loss, backward, optimiser step) and by ccl's own operations within each, with each
+    /// operation's GFLOP/s and a ranking by time per unit of work
     #[arg(long)]
     profile: bool,
     /// Also write the measurement as JSON to this file (`-`: standard output)
