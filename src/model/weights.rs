@@ -10,6 +10,7 @@
 
 use super::{backbone, Backbone};
 use crate::error::{Error, Result};
+use crate::fsutil::write_atomic;
 use burn::module::Module;
 use burn::store::{
     ApplyResult, BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore,
@@ -90,19 +91,17 @@ pub fn release(name: &str, backbone: &str) -> Result<&'static Release> {
 /// Writes `model`'s evaluation-mode parameters to `path` as safetensors with PyTorch's names and
 /// layouts, the backbone's name in the metadata; atomically.
 pub fn export_safetensors(model: &Backbone, name: &str, path: &Path) -> Result<()> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    }
-    let tmp = path.with_extension("safetensors.tmp");
-    let mut store = SafetensorsStore::from_file(&tmp)
+    let cannot =
+        |e: &dyn std::fmt::Display| Error::format(path, format!("cannot write safetensors: {e}"));
+    let mut store = SafetensorsStore::from_bytes(None)
         .with_to_adapter(BurnToPyTorchAdapter)
         .skip_enum_variants(true)
         .metadata(BACKBONE_KEY, name);
     model
         .valid()
         .save_into(&mut store)
-        .map_err(|e| Error::format(path, format!("cannot write safetensors: {e}")))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+        .map_err(|e| cannot(&e))?;
+    write_atomic(path, &store.get_bytes().map_err(|e| cannot(&e))?)
 }
 
 /// The two files `import` reads.
@@ -135,7 +134,9 @@ pub fn import(
     let mut model = (entry.build)(device);
     let result = match format {
         Format::Safetensors => {
-            if let Some(found) = safetensors_backbone(path)? {
+            // Read once: for the metadata's backbone here, and by the store below.
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+            if let Some(found) = safetensors_backbone(path, &bytes)? {
                 if found != name {
                     return Err(Error::format(
                         path,
@@ -143,7 +144,7 @@ pub fn import(
                     ));
                 }
             }
-            let mut store = SafetensorsStore::from_file(path)
+            let mut store = SafetensorsStore::from_bytes(Some(bytes))
                 .with_from_adapter(PyTorchToBurnAdapter)
                 .skip_enum_variants(true)
                 .allow_partial(true)
@@ -199,10 +200,9 @@ fn unreadable(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::format(path, format!("not a readable weights file: {e}"))
 }
 
-/// The backbone named in a safetensors file's metadata, if any.
-fn safetensors_backbone(path: &Path) -> Result<Option<String>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+/// The backbone named in the metadata of `bytes`, the safetensors file `path`, if any.
+fn safetensors_backbone(path: &Path, bytes: &[u8]) -> Result<Option<String>> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| Error::format(path, format!("not a safetensors file: {e}")))?;
     Ok(meta
         .metadata()
