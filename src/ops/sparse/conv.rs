@@ -7,7 +7,7 @@
 //! as one operation ([`super::fused`]).
 
 use super::fused;
-use super::kernel_map::{Bucket, KernelMap, MapKind, Pairs};
+use super::kernel_map::{Bucket, KernelMap, MapKind, Pairs, ROW_PRODUCT};
 use super::tensor::SparseTensor;
 use crate::profile;
 use burn::module::{Module, Param};
@@ -59,8 +59,7 @@ pub(crate) fn composed(features: Tensor<2>, weight: Tensor<3>, map: &KernelMap) 
 /// itself (a matmul into a fresh buffer, AVX-512 where the CPU has it), where flex's own
 /// matmul runs AVX2 kernels into a zeroed buffer that it then copies.
 pub fn rows_times(features: Tensor<2>, weight: Tensor<2>) -> Tensor<2> {
-    let [name, ..] = Pairs::identity(0).names();
-    profile::operation(name, || {
+    profile::operation(ROW_PRODUCT[0], || {
         let ([rows, inner], [_, columns]) = (features.dims(), weight.dims());
         profile::product(rows, inner, columns);
         if fused::serves(&features) {

@@ -75,6 +75,26 @@ fn merge_column(
     pairs
 }
 
+/// A convolution's name in `ccl bench --profile`, then its input's gradient's and its
+/// weight's.
+macro_rules! names {
+    ($forward:literal) => {
+        [
+            $forward,
+            concat!($forward, ": input gradient"),
+            concat!($forward, ": weight gradient"),
+        ]
+    };
+}
+
+/// [`Pairs::names`] of a product of every row with one matrix (a 1×1 convolution, a linear
+/// layer).
+pub const ROW_PRODUCT: [&str; 3] = [
+    "row product (1×1 convolution, linear)",
+    "row product: input gradient",
+    "row product: weight gradient",
+];
+
 /// Offsets whose pair counts are close, padded to a common length so that one batched
 /// matmul serves them all.
 pub struct Bucket {
@@ -131,36 +151,12 @@ impl Pairs {
     /// (stride 2) or gained (transposed).
     pub fn names(&self) -> [&'static str; 3] {
         match (self.offsets.len(), self.in_len.cmp(&self.out_len)) {
-            (1, _) => [
-                "row product (1×1 convolution, linear)",
-                "row product: input gradient",
-                "row product: weight gradient",
-            ],
-            (8, std::cmp::Ordering::Less) => [
-                "sparse transposed convolution 2³",
-                "sparse transposed convolution 2³: input gradient",
-                "sparse transposed convolution 2³: weight gradient",
-            ],
-            (8, _) => [
-                "sparse convolution 2³ stride 2",
-                "sparse convolution 2³ stride 2: input gradient",
-                "sparse convolution 2³ stride 2: weight gradient",
-            ],
-            (27, _) => [
-                "sparse convolution 3³",
-                "sparse convolution 3³: input gradient",
-                "sparse convolution 3³: weight gradient",
-            ],
-            (125, _) => [
-                "sparse convolution 5³",
-                "sparse convolution 5³: input gradient",
-                "sparse convolution 5³: weight gradient",
-            ],
-            _ => [
-                "sparse convolution",
-                "sparse convolution: input gradient",
-                "sparse convolution: weight gradient",
-            ],
+            (1, _) => ROW_PRODUCT,
+            (8, std::cmp::Ordering::Less) => names!("sparse transposed convolution 2³"),
+            (8, _) => names!("sparse convolution 2³ stride 2"),
+            (27, _) => names!("sparse convolution 3³"),
+            (125, _) => names!("sparse convolution 5³"),
+            _ => names!("sparse convolution"),
         }
     }
 
