@@ -119,9 +119,6 @@ pub fn matmul_gflops() -> f64 {
     2.0 * (n as f64).powi(3) / median(&times).expect("three products") / 1e9
 }
 
-/// The phases of a training step, as the learner marks them.
-const TRAINING_PHASES: [&str; 3] = ["forward + loss", "backward", "optimiser step"];
-
 /// Inference's and the training step's work, phase by phase and for the whole step.
 fn work(
     measured: &Profile,
@@ -129,22 +126,26 @@ fn work(
     (batch, clouds_per_batch): (usize, f64),
     backward_counted: bool,
 ) -> Vec<PhaseWork> {
-    let row = |phase: &str, (macs, seconds): (f64, f64), clouds: f64, complete: bool| PhaseWork {
-        phase: phase.to_string(),
-        mmacs_per_cloud: macs / clouds / 1e6,
-        ms_per_batch: 1000.0 * seconds,
-        gflops: 2.0 * macs / seconds.max(f64::MIN_POSITIVE) / 1e9,
-        of_matmul: 2.0 * macs / seconds.max(f64::MIN_POSITIVE) / 1e9 / matmul,
-        complete,
+    let row = |phase: &str, (macs, seconds): (f64, f64), clouds: f64, complete: bool| {
+        let gflops = 2.0 * macs / seconds.max(f64::MIN_POSITIVE) / 1e9;
+        PhaseWork {
+            phase: phase.to_string(),
+            mmacs_per_cloud: macs / clouds / 1e6,
+            ms_per_batch: 1000.0 * seconds,
+            gflops,
+            of_matmul: gflops / matmul,
+            complete,
+        }
     };
     let mut out = vec![];
     if let Some(w) = measured.phase_work(profile::INFERENCE) {
         out.push(row(profile::INFERENCE, w, batch as f64, true));
     }
     let mut step = (0.0, 0.0);
-    for phase in TRAINING_PHASES {
+    let [_, backward, _] = profile::TRAINING;
+    for phase in profile::TRAINING {
         if let Some(w) = measured.phase_work(phase) {
-            let complete = backward_counted || phase != "backward";
+            let complete = backward_counted || phase != backward;
             out.push(row(phase, w, clouds_per_batch, complete));
             step = (step.0 + w.0, step.1 + w.1);
         }

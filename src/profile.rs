@@ -150,15 +150,16 @@ pub fn product(rows: usize, inner: usize, columns: usize) {
     let (Some(phase), Some(operation)) = CURRENT.get() else {
         return;
     };
-    let mut totals = totals();
-    totals.entry(phase, Some(operation)).macs += (rows * inner * columns) as u64;
-    totals.products.push(Product {
+    let product = Product {
         phase: phase.to_string(),
         operation: operation.to_string(),
         rows,
         inner,
         columns,
-    });
+    };
+    let mut totals = totals();
+    totals.entry(phase, Some(operation)).macs += product.macs();
+    totals.products.push(product);
 }
 
 /// One row of a [`Profile`].
@@ -323,6 +324,10 @@ fn gflops(row: &Row) -> Option<f64> {
 
 /// The phase name of an inference pass.
 pub const INFERENCE: &str = "inference";
+
+/// The phase names of a training step, in order: forward pass and loss, backward pass,
+/// optimiser step.
+pub const TRAINING: [&str; 3] = ["forward + loss", "backward", "optimiser step"];
 
 #[cfg(test)]
 mod tests {

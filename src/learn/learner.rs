@@ -310,7 +310,8 @@ impl ContinualLearner {
             );
             for (b, batch) in rx.into_iter().enumerate() {
                 let batch_start = Instant::now();
-                let loss = profile::phase("forward + loss", || {
+                let [forward, backward, optimiser] = profile::TRAINING;
+                let loss = profile::phase(forward, || {
                     self.batch_loss(&student, state, set, step, &batch, kd_weight)
                 });
                 let value = loss.total.clone().into_scalar::<f32>() as f64;
@@ -324,10 +325,10 @@ impl ContinualLearner {
                         b + 1
                     )));
                 }
-                let grads = profile::phase("backward", || {
+                let grads = profile::phase(backward, || {
                     GradientsParams::from_grads(loss.total.backward(), &student)
                 });
-                student = profile::phase("optimiser step", || optim.step(lr, student, grads));
+                student = profile::phase(optimiser, || optim.step(lr, student, grads));
                 log.batch_seconds.push(batch_start.elapsed().as_secs_f64());
                 log.losses.push(value);
                 log.distillation.extend(loss.distillation);
