@@ -251,16 +251,11 @@ fn bad_weight_files_are_refused_naming_the_file_and_the_first_offending_tensor()
 fn import_and_export_round_trip_on_the_command_line() {
     let dir = tempfile::tempdir().unwrap();
     let ckpt = dir.path().join("p.bpk");
-    let fixture = fixture();
-    let (code, stdout, stderr) = common::ccl(&[
-        "import",
-        "pytorch",
-        fixture.to_str().unwrap(),
-        "--backbone",
-        "pointnetvlad-small",
-        "--out",
-        ckpt.to_str().unwrap(),
-    ]);
+    let import = |format: &str, file: &Path, backbone: &str, out: &Path| {
+        let (file, out) = (file.to_str().unwrap(), out.to_str().unwrap());
+        common::ccl(&["import", format, file, "--backbone", backbone, "--out", out])
+    };
+    let (code, stdout, stderr) = import("pytorch", &fixture(), "pointnetvlad-small", &ckpt);
     assert_eq!(code, 0, "{stderr}");
     assert!(stdout.contains("1257177 parameters"), "{stdout}");
     let out = dir.path().join("p.safetensors");
@@ -279,30 +274,14 @@ fn import_and_export_round_trip_on_the_command_line() {
 
     // The wrong backbone: one line, non-zero, nothing written.
     let wrong = dir.path().join("wrong.bpk");
-    let (code, _, stderr) = common::ccl(&[
-        "import",
-        "safetensors",
-        out.to_str().unwrap(),
-        "--backbone",
-        "minkloc3d-small",
-        "--out",
-        wrong.to_str().unwrap(),
-    ]);
+    let (code, _, stderr) = import("safetensors", &out, "minkloc3d-small", &wrong);
     assert_ne!(code, 0);
     assert!(
         stderr.contains("holds backbone `pointnetvlad-small`'s weights"),
         "{stderr}"
     );
     assert!(!wrong.exists());
-    let (code, _, stderr) = common::ccl(&[
-        "import",
-        "safetensors",
-        out.to_str().unwrap(),
-        "--backbone",
-        "pointnetvlad-small",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let (code, _, stderr) = import("safetensors", &out, "pointnetvlad-small", &out);
     assert_ne!(code, 0);
     assert!(stderr.contains("would overwrite the file read"), "{stderr}");
 }
