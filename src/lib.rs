@@ -11,6 +11,7 @@ pub mod backend;
 pub mod bench;
 pub mod cli;
 pub mod data;
+pub mod deploy;
 pub mod error;
 pub mod eval;
 pub mod experiment;

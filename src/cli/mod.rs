@@ -5,7 +5,9 @@
 //! tensors live, `--backbone` a registered network, `--variant` a variant of an experiment
 //! file and `--out` where a command writes.
 
+pub mod adapt;
 pub mod bench;
+pub mod bundle;
 pub mod compare_transfer;
 pub mod data;
 pub mod eval;
@@ -70,6 +72,11 @@ pub enum Command {
     /// Read PyTorch or safetensors weights into a checkpoint of a registered backbone.
     #[command(subcommand)]
     Import(import::Command),
+    /// A results cell's step as a deployable bundle; what a bundle holds.
+    #[command(subcommand)]
+    Bundle(bundle::Command),
+    /// Learn a new site from a robot's recording as one continual step of a bundle.
+    Adapt(adapt::Args),
     /// mR@1, mIR@1, F and tracker F of a recall matrix file.
     Metrics(metrics::Args),
     /// How much of a transfer matrix's gap each realism mechanism accounts for.
@@ -91,6 +98,8 @@ impl Cli {
             Command::Ingest(c) => c.run(),
             Command::Export(c) => c.run(),
             Command::Import(c) => c.run(),
+            Command::Bundle(c) => c.run(),
+            Command::Adapt(a) => a.run(),
             Command::Metrics(a) => a.run(),
             Command::CompareTransfer(a) => a.run(),
         }

@@ -19,9 +19,7 @@ use crate::learn::memory::MemoryBank;
 use crate::learn::strategy::Memory;
 use crate::learn::stream::Stream;
 use crate::model::encoder::Encoder;
-use crate::model::encoder::PROJECTION_DIM;
-use crate::model::head::ProjectionHead;
-use crate::model::{backbone, checkpoint, weights, DESCRIPTOR_DIM};
+use crate::model::{backbone, checkpoint, weights};
 use crate::sim::{generate, GenerateOptions, Preset};
 use burn::module::Module;
 use burn::tensor::Device;
@@ -673,17 +671,17 @@ fn copy_cell(from: &Path, to: &Path) -> Result<()> {
 
 /// The files of a cell's step `k`: checkpoint and its sidecar, projection head, prompt, memory
 /// bank, recall row.
-struct StepFiles {
-    checkpoint: PathBuf,
+pub struct StepFiles {
+    pub checkpoint: PathBuf,
     /// The checkpoint's sidecar.
-    meta: PathBuf,
-    head: PathBuf,
-    prompt: PathBuf,
-    memory: PathBuf,
-    row: PathBuf,
+    pub meta: PathBuf,
+    pub head: PathBuf,
+    pub prompt: PathBuf,
+    pub memory: PathBuf,
+    pub row: PathBuf,
 }
 
-fn step_files(dir: &Path, k: usize) -> StepFiles {
+pub fn step_files(dir: &Path, k: usize) -> StepFiles {
     let checkpoint = dir.join(format!("step{k}.bpk"));
     StepFiles {
         prompt: checkpoint::prompt_path(&checkpoint),
@@ -695,7 +693,8 @@ fn step_files(dir: &Path, k: usize) -> StepFiles {
     }
 }
 
-fn read_record(path: &Path) -> Result<StepRecord> {
+/// A step's recall row, as written after the step.
+pub fn read_record(path: &Path) -> Result<StepRecord> {
     let text = std::fs::read_to_string(path).at(path)?;
     serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))
 }
@@ -738,21 +737,12 @@ fn refresh_memory(
 /// The encoder as saved after step `k` (backbone, and head and prompt when it has them).
 fn load_encoder(c: &CellContext, k: usize) -> Result<Encoder> {
     let files = step_files(&c.dir, k);
-    let backbone = checkpoint::load(&files.checkpoint, c.backbone, c.train_device)?;
-    let head = match c.variant.projector {
-        true => Some(checkpoint::load_module(
-            ProjectionHead::new(DESCRIPTOR_DIM, PROJECTION_DIM, c.train_device),
-            &files.head,
-        )?),
-        false => None,
-    };
-    let prompt = checkpoint::load_prompt(&files.checkpoint, &backbone, c.train_device)?
+    let mut encoder =
+        checkpoint::load_encoder(&files.checkpoint, &files.head, c.backbone, c.train_device)?;
+    encoder.prompt = encoder
+        .prompt
         .map(|p| p.with_dropout(c.training.prompt.dropout()));
-    Ok(Encoder {
-        backbone,
-        head,
-        prompt,
-    })
+    Ok(encoder)
 }
 
 /// The steps of a cell: the protocol's environments, one joint step, or in a transfer matrix

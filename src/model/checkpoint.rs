@@ -1,9 +1,10 @@
 //! Checkpoints: a backbone's parameters (Burn's burnpack file, always of the evaluation-mode
 //! model) and a JSON sidecar naming the registered backbone they belong to.
 
-use super::encoder::Encoder;
+use super::encoder::{Encoder, PROJECTION_DIM};
+use super::head::ProjectionHead;
 use super::prompt::Prompt;
-use super::{backbone, Backbone};
+use super::{backbone, Backbone, DESCRIPTOR_DIM};
 use crate::error::{Error, IoContext, Result};
 use crate::fsutil::write_atomic;
 use crate::model::Network;
@@ -101,6 +102,19 @@ pub fn load_prompt(
         Some(width) if file.is_file() => Ok(Some(load_module(Prompt::new(width, device), &file)?)),
         _ => Ok(None),
     }
+}
+
+/// A trained encoder as saved: the backbone of checkpoint `path`, the prompt saved beside it
+/// and the projection head of the file `head`, each where it exists.
+pub fn load_encoder(path: &Path, head: &Path, name: &str, device: &Device) -> Result<Encoder> {
+    let mut encoder = load_descriptor(path, name, device)?;
+    if head.is_file() {
+        encoder.head = Some(load_module(
+            ProjectionHead::new(DESCRIPTOR_DIM, PROJECTION_DIM, device),
+            head,
+        )?);
+    }
+    Ok(encoder)
 }
 
 /// What describes clouds after a step: the backbone checkpoint, behind the prompt saved beside

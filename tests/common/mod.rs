@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod tiny_bag;
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
