@@ -196,6 +196,60 @@ fn safetensors_exports_load_back_bit_identically() {
     }
 }
 
+/// The value of the tensor at `path` of `model`'s own parameters, ccl's layout.
+fn parameter(model: &Backbone, path: &str) -> (Vec<usize>, Vec<f32>) {
+    use burn::store::{bridge, ModuleSnapshot};
+    let tensor = model
+        .collect(None, None, true)
+        .into_iter()
+        .find(|t| t.name == path)
+        .unwrap_or_else(|| panic!("no parameter {path}"));
+    let data = bridge::to_data(&tensor).unwrap();
+    (data.shape().to_vec(), data.try_to_vec::<f32>().unwrap())
+}
+
+/// A sparse kernel of MinkowskiEngine's layout (offsets x fastest, a 1×1×1 kernel as
+/// [C_in, C_out]) lands on ccl's weights offset for offset; the export writes that layout.
+#[test]
+fn a_known_kernel_offset_lands_on_its_weight() {
+    use ccl::ops::sparse::kernel_map::offsets;
+    let name = "minkloc3d-small";
+    let model = (backbone(name).unwrap().build)(&flex()).valid();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("m.safetensors");
+    export_safetensors(&model, name, &file).unwrap();
+    let mut t = tensors(&file);
+    assert_eq!(
+        t["top.weight"].0,
+        [64, 256],
+        "a 1×1×1 kernel as [C_in, C_out]"
+    );
+    // conv0 (5³, 1 → 32): only offset (2, −1, 0) to output 3, at MinkowskiEngine's index
+    // x + 5 y + 25 z of the offsets counted from −2.
+    let (shape, values) = t.get_mut("conv0.weight").unwrap();
+    assert_eq!(shape, &[125, 1, 32]);
+    values.iter_mut().for_each(|v| *v = 0.0);
+    let (x, y, z): (i32, i32, i32) = (2, -1, 0);
+    let engine_index = ((x + 2) + 5 * (y + 2) + 25 * (z + 2)) as usize;
+    values[engine_index * 32 + 3] = 0.5;
+    // top (1×1×1, 64 → 256): input 7 to output 9.
+    let (_, values) = t.get_mut("top.weight").unwrap();
+    values.iter_mut().for_each(|v| *v = 0.0);
+    values[7 * 256 + 9] = 0.25;
+    write(&file, &t);
+    let model = import(&file, Format::Safetensors, name, None, &flex()).unwrap();
+    let (shape, conv0) = parameter(&model, "conv0.weight");
+    assert_eq!(shape, [125, 1, 32]);
+    let ours = offsets(5, 1).iter().position(|o| *o == [2, -1, 0]).unwrap();
+    assert_ne!(ours, engine_index, "the layouts differ at this offset");
+    let nonzero: Vec<usize> = (0..conv0.len()).filter(|&i| conv0[i] != 0.0).collect();
+    assert_eq!(nonzero, [ours * 32 + 3]);
+    assert_eq!(conv0[ours * 32 + 3], 0.5);
+    let (shape, top) = parameter(&model, "top.weight");
+    assert_eq!(shape, [1, 64, 256]);
+    assert_eq!(top[7 * 256 + 9], 0.25);
+}
+
 #[test]
 fn bad_weight_files_are_refused_naming_the_file_and_the_first_offending_tensor() {
     let dir = tempfile::tempdir().unwrap();

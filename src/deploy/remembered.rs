@@ -161,7 +161,12 @@ impl Remembered {
                 Dtype::F32,
                 vec![set.len(), points, 3],
             ));
-            tensors.push((format!("{e}.positions"), positions, Dtype::F64, vec![set.len(), 2]));
+            tensors.push((
+                format!("{e}.positions"),
+                positions,
+                Dtype::F64,
+                vec![set.len(), 2],
+            ));
         }
         let views = tensors
             .iter()
@@ -171,8 +176,8 @@ impl Remembered {
                 Ok((name.clone(), view))
             })
             .collect::<Result<Vec<_>>>()?;
-        let bytes = safetensors::serialize(views, None)
-            .map_err(|e| Error::format(&path, e.to_string()))?;
+        let bytes =
+            safetensors::serialize(views, None).map_err(|e| Error::format(&path, e.to_string()))?;
         write_atomic(&path, &bytes)
     }
 
@@ -213,10 +218,13 @@ impl Remembered {
                 .chunks_exact(8)
                 .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
                 .collect();
-            let clouds: Vec<Cloud> = floats
-                .chunks_exact(points * 3)
-                .map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
-                .collect();
+            let clouds: Vec<Cloud> = match points {
+                0 => vec![vec![]; n],
+                _ => floats
+                    .chunks_exact(points * 3)
+                    .map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
+                    .collect(),
+            };
             let records = places
                 .chunks_exact(2)
                 .map(|p| crate::data::environment::ScanRecord {
@@ -229,7 +237,7 @@ impl Remembered {
             scans.push(ScanSet {
                 runs: vec!["memory".into()],
                 scans: records,
-                clouds: if points == 0 { vec![vec![]; n] } else { clouds },
+                clouds,
             });
         }
         for p in &bank.pairs {
@@ -245,5 +253,64 @@ impl Remembered {
             }
         }
         Ok(Remembered { bank, scans })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::environment::ScanRecord;
+
+    fn set(clouds: usize, points: usize) -> ScanSet {
+        ScanSet {
+            runs: vec!["r".into()],
+            scans: (0..clouds)
+                .map(|i| ScanRecord {
+                    run: 0,
+                    timestamp: i as i64,
+                    seconds: i as f64,
+                    position: [i as f64 * 3.0, -(i as f64)],
+                })
+                .collect(),
+            clouds: (0..clouds)
+                .map(|i| (0..points).map(|p| [i as f32, p as f32, 0.5]).collect())
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_memory_round_trips_and_an_empty_one_too() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (set(5, 4), set(3, 4));
+        let pair = |environment, anchor, positive| MemoryPair {
+            environment,
+            anchor,
+            positive,
+            score: None,
+        };
+        let bank = MemoryBank {
+            capacity: 4,
+            pairs: vec![pair(1, 2, 0), pair(0, 4, 3), pair(0, 1, 1)],
+            seen: vec![],
+        };
+        let r = Remembered::gather(&bank, &[&a, &b]);
+        assert_eq!(r.scans[0].len(), 4);
+        assert_eq!(
+            r.scans[1].clouds,
+            vec![b.clouds[2].clone(), b.clouds[0].clone()]
+        );
+        assert_eq!(r.bank.pairs[1], pair(0, 0, 1));
+        assert_eq!(r.bank.pairs[2], pair(0, 2, 3));
+        r.save(dir.path()).unwrap();
+        let back = Remembered::load(dir.path(), 2).unwrap();
+        assert_eq!(back.bank, r.bank);
+        for (x, y) in back.scans.iter().zip(&r.scans) {
+            assert_eq!(x.clouds, y.clouds);
+            assert_eq!(x.positions(), y.positions());
+        }
+        let empty = Remembered::gather(&MemoryBank::new(4), &[&a, &b]);
+        empty.save(dir.path()).unwrap();
+        let back = Remembered::load(dir.path(), 2).unwrap();
+        assert!(back.bank.pairs.is_empty() && back.scans.iter().all(ScanSet::is_empty));
     }
 }

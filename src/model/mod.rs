@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod encoder;
 pub mod head;
 pub mod input;
+pub mod kernel_order;
 pub mod netvlad;
 pub mod pointnet;
 pub mod prompt;

@@ -4,17 +4,20 @@
 //! dict (`torch.save`) read back into a registered backbone, every tensor checked.
 //!
 //! Names are the module paths of ccl's networks (`blocks.0.conv1.weight`); a sparse
-//! convolution's weight is [k³, C_in, C_out] with the offsets x-major, z fastest
-//! ([`crate::ops::sparse::kernel_map::offsets`]), MinkowskiEngine's layout. A published
-//! release that names its tensors otherwise has a [`Release`]: its keys renamed on import.
+//! convolution's weight is written in MinkowskiEngine's layout, [k³, C_in, C_out] with the
+//! offsets x fastest and [C_in, C_out] for a 1×1×1 kernel ([`super::kernel_order`]). A
+//! published release that names its tensors otherwise has a [`Release`]: its keys renamed and
+//! its engine's kernel layout converted on import.
 
+use super::kernel_order::{Direction, Engine, KernelOrder};
 use super::{backbone, Backbone};
 use crate::error::{Error, Result};
 use crate::fsutil::write_atomic;
 use burn::module::Module;
+use burn::store::pytorch_reader::PytorchReader;
 use burn::store::{
-    ApplyResult, BurnToPyTorchAdapter, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore,
-    SafetensorsStore,
+    bridge, ApplyResult, BurnToPyTorchAdapter, ChainAdapter, KeyRemapper, ModuleSnapshot,
+    PyTorchToBurnAdapter, SafetensorsStore,
 };
 use burn::tensor::Device;
 use std::path::Path;
@@ -35,6 +38,8 @@ pub struct Release {
     pub description: &'static str,
     /// The registered backbones whose architecture the release's network has.
     pub backbones: &'static [&'static str],
+    /// The sparse engine it was trained with, whose kernel layout its file has.
+    pub engine: Engine,
     pub keys: &'static [(&'static str, &'static str)],
 }
 
@@ -44,6 +49,7 @@ pub const RELEASES: &[Release] = &[Release {
     description:
         "MinkLoc3D (jac99/MinkLoc3D): MinkowskiEngine layers, `torch.save(model.state_dict())`",
     backbones: &["minkloc3d", "minkloc3d-small"],
+    engine: Engine::Minkowski,
     keys: &[
         (r"^backbone\.conv0\.kernel$", "conv0.weight"),
         (r"^backbone\.bn0\.bn\.(.+)$", "bn0.$1"),
@@ -93,8 +99,12 @@ pub fn release(name: &str, backbone: &str) -> Result<&'static Release> {
 pub fn export_safetensors(model: &Backbone, name: &str, path: &Path) -> Result<()> {
     let cannot =
         |e: &dyn std::fmt::Display| Error::format(path, format!("cannot write safetensors: {e}"));
+    let kernels = KernelOrder {
+        engine: Engine::Minkowski,
+        direction: Direction::Export,
+    };
     let mut store = SafetensorsStore::from_bytes(None)
-        .with_to_adapter(BurnToPyTorchAdapter)
+        .with_to_adapter(ChainAdapter::new(BurnToPyTorchAdapter, kernels))
         .skip_enum_variants(true)
         .metadata(BACKBONE_KEY, name);
     model
@@ -125,6 +135,11 @@ pub fn import(
 ) -> Result<Backbone> {
     let entry = backbone(name)?;
     let keys = release.map_or(&[][..], |r| r.keys);
+    let kernels = KernelOrder {
+        engine: release.map_or(Engine::Minkowski, |r| r.engine),
+        direction: Direction::Import,
+    };
+    let adapter = || ChainAdapter::new(PyTorchToBurnAdapter, kernels);
     if !path.is_file() {
         return Err(Error::io(
             path,
@@ -145,7 +160,7 @@ pub fn import(
                 }
             }
             let mut store = SafetensorsStore::from_bytes(Some(bytes))
-                .with_from_adapter(PyTorchToBurnAdapter)
+                .with_from_adapter(adapter())
                 .skip_enum_variants(true)
                 .allow_partial(true)
                 .validate(false);
@@ -157,43 +172,28 @@ pub fn import(
                 .map_err(|e| unreadable(path, e))?
         }
         Format::Pytorch => {
-            let first = model
-                .load_from(&mut pytorch_store(path, None, keys))
-                .map_err(|e| unreadable(path, e))?;
-            if first.applied.is_empty() {
+            let mut reader = PytorchReader::new(path).map_err(|e| unreadable(path, e))?;
+            if reader.keys().iter().all(|k| !k.contains('.')) {
                 // A checkpoint dict holding the state dict under `state_dict`, as training
                 // scripts often save it.
-                let mut nested = (entry.build)(device);
-                match nested.load_from(&mut pytorch_store(path, Some("state_dict"), keys)) {
-                    Ok(result) if !result.applied.is_empty() => {
-                        model = nested;
-                        result
-                    }
-                    _ => first,
+                if let Ok(nested) = PytorchReader::with_top_level_key(path, "state_dict") {
+                    reader = nested;
                 }
-            } else {
-                first
             }
+            let mut tensors: Vec<_> = reader
+                .into_tensors()
+                .into_values()
+                .map(bridge::from_pytorch)
+                .collect();
+            tensors.sort_by(|a, b| a.name.cmp(&b.name));
+            let remapper = KeyRemapper::from_patterns(keys.to_vec())
+                .map_err(|e| Error::Invalid(format!("a release key pattern: {e}")))?;
+            let (tensors, _) = remapper.remap(tensors);
+            model.apply(tensors, None, Some(Box::new(adapter())), true)
         }
     };
     check(path, name, &result)?;
     Ok(model)
-}
-
-/// A PyTorch file's store, its state dict at the top level or under `key` (the store applies
-/// PyTorch's layouts itself).
-fn pytorch_store(path: &Path, key: Option<&str>, keys: &[(&str, &str)]) -> PytorchStore {
-    let mut store = PytorchStore::from_file(path)
-        .skip_enum_variants(true)
-        .allow_partial(true)
-        .validate(false);
-    for (from, to) in keys {
-        store = store.with_key_remapping(*from, *to);
-    }
-    match key {
-        Some(key) => store.with_top_level_key(key),
-        None => store,
-    }
 }
 
 fn unreadable(path: &Path, e: impl std::fmt::Display) -> Error {
