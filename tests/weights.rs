@@ -250,6 +250,110 @@ fn a_known_kernel_offset_lands_on_its_weight() {
     assert_eq!(top[7 * 256 + 9], 0.25);
 }
 
+/// The name CCL's LoGG3D-Net (SPVCNN's torchsparse modules under `spvcnn.`) gives a tensor
+/// of ccl's logg3d, written out from SPVCNN's definition.
+fn spvcnn_name(ours: &str) -> String {
+    let p: Vec<&str> = ours.split('.').collect();
+    let tail = |from: usize| p[from..].join(".");
+    let index = |i: usize| p[i].parse::<usize>().unwrap();
+    let block = |from: usize| match p[from] {
+        "conv1" => "net.0.kernel".to_string(),
+        "bn1" => format!("net.1.{}", tail(from + 1)),
+        "conv2" => "net.3.kernel".to_string(),
+        "bn2" => format!("net.4.{}", tail(from + 1)),
+        "shortcut" if p[from + 1] == "0" => "downsample.0.kernel".to_string(),
+        "shortcut" => format!("downsample.1.{}", tail(from + 2)),
+        other => panic!("{other} in {ours}"),
+    };
+    let name = match p[0] {
+        "stem" if p[2] == "conv" => format!("stem.{}.kernel", 3 * index(1)),
+        "stem" => format!("stem.{}.{}", 3 * index(1) + 1, tail(3)),
+        "down" | "up" => {
+            let stage = match p[0] {
+                "down" => format!("stage{}", index(1) + 1),
+                _ => format!("up{}", index(1) + 1),
+            };
+            match (p[0], p[2], p[3]) {
+                (_, "entry", "bn") => format!("{stage}.0.net.1.{}", tail(4)),
+                (_, "entry", _) => format!("{stage}.0.net.0.kernel"),
+                ("down", _, b) => {
+                    format!("{stage}.{}.{}", b.parse::<usize>().unwrap() + 1, block(4))
+                }
+                (_, _, b) => format!("{stage}.1.{b}.{}", block(4)),
+            }
+        }
+        "head" => format!("classifier.0.{}", tail(1)),
+        other => panic!("{other} in {ours}"),
+    };
+    format!("spvcnn.{name}")
+}
+
+/// CCL's LoGG3D-Net state dict comes in through the `logg3d` release's key map, every tensor
+/// consumed, with torchsparse's kernel layout: odd kernels x fastest, even ones z fastest,
+/// 1×1×1 kernels [C_in, C_out]. SPVCNN's point branches are refused by name.
+#[test]
+fn a_logg3d_release_state_dict_comes_in_through_its_key_map_and_layout() {
+    use ccl::model::weights::release;
+    let name = "logg3d-small";
+    let model = (backbone(name).unwrap().build)(&flex()).valid();
+    let dir = tempfile::tempdir().unwrap();
+    let ours = dir.path().join("ours.safetensors");
+    export_safetensors(&model, name, &ours).unwrap();
+    let mut t: BTreeMap<_, _> = tensors(&ours)
+        .into_iter()
+        .map(|(k, v)| (spvcnn_name(&k), v))
+        .collect();
+    // stage1's 2³ stride-2 convolution: offset (1, 0, 0) at torchsparse's index x·4 + y·2 + z
+    // (ccl's too); stage1's first 3³ convolution: offset (1, 0, −1) at (x+1) + 3 (y+1) + 9 (z+1).
+    for (key, index) in [
+        ("spvcnn.stage1.0.net.0.kernel", 4),
+        ("spvcnn.stage1.1.net.0.kernel", 2 + 3),
+    ] {
+        let (shape, values) = t.get_mut(key).unwrap();
+        let row = shape[1] * shape[2];
+        values.iter_mut().for_each(|v| *v = 0.0);
+        values[index * row] = 0.5;
+    }
+    assert_eq!(t["spvcnn.stage2.1.downsample.0.kernel"].0, [20, 40]);
+    let file = dir.path().join("release.safetensors");
+    write(&file, &t);
+    let r = release("logg3d", name).unwrap();
+    let back = import(&file, Format::Safetensors, name, Some(r), &flex()).unwrap();
+    let position = |k: usize, o: [i32; 3]| {
+        ccl::ops::sparse::kernel_map::offsets(k, 1)
+            .iter()
+            .position(|x| *x == o)
+            .unwrap()
+    };
+    for (path, k, offset) in [
+        ("down.0.entry.conv.weight", 2, [1, 0, 0]),
+        ("down.0.blocks.0.conv1.weight", 3, [1, 0, -1]),
+    ] {
+        let (shape, values) = parameter(&back, path);
+        let row = shape[1] * shape[2];
+        let nonzero: Vec<usize> = (0..values.len()).filter(|&i| values[i] != 0.0).collect();
+        assert_eq!(nonzero, [position(k, offset) * row], "{path}");
+    }
+    assert_eq!(
+        position(3, [1, 0, -1]),
+        21,
+        "where ccl keeps what torchsparse keeps at 5"
+    );
+    // SPVCNN's point branches have no place in ccl's network.
+    t.insert(
+        "spvcnn.point_transforms.0.0.weight".into(),
+        (vec![163, 20], vec![0.0; 163 * 20]),
+    );
+    write(&file, &t);
+    let Err(e) = import(&file, Format::Safetensors, name, Some(r), &flex()) else {
+        panic!("point branches accepted")
+    };
+    assert!(
+        e.to_string().contains("spvcnn.point_transforms.0.0.weight"),
+        "{e}"
+    );
+}
+
 #[test]
 fn bad_weight_files_are_refused_naming_the_file_and_the_first_offending_tensor() {
     let dir = tempfile::tempdir().unwrap();

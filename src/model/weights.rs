@@ -20,6 +20,7 @@ use burn::store::{
     PyTorchToBurnAdapter, SafetensorsStore,
 };
 use burn::tensor::Device;
+use std::collections::HashMap;
 use std::path::Path;
 
 /// The safetensors metadata key that names the backbone a file's weights belong to.
@@ -76,6 +77,44 @@ pub const RELEASES: &[Release] = &[Release {
         (r"^backbone\.conv1x1\.1\.kernel$", "lateral.weight"),
         (r"^backbone\.tconvs\.0\.kernel$", "up.weight"),
         (r"^pooling\.p$", "pool.p"),
+    ],
+}, Release {
+    name: "logg3d",
+    description: "LoGG3D-Net's SPVCNN as CCL (cloudcjf/CCL) builds it: torchsparse layers under `spvcnn.`, the sparse U-Net and its per-point classifier; SPVCNN's point branches (`point_transforms`) have no place in ccl's network and are refused",
+    backbones: &["logg3d", "logg3d-small"],
+    engine: Engine::Torchsparse,
+    // Applied in turn, each to the name the one before left.
+    keys: &[
+        (r"^spvcnn\.", ""),
+        (r"^stem\.0\.kernel$", "stem.0.conv.weight"),
+        (r"^stem\.1\.", "stem.0.bn."),
+        (r"^stem\.3\.kernel$", "stem.1.conv.weight"),
+        (r"^stem\.4\.", "stem.1.bn."),
+        (r"^stage1\.", "down.0."),
+        (r"^stage2\.", "down.1."),
+        (r"^stage3\.", "down.2."),
+        (r"^stage4\.", "down.3."),
+        (r"^up1\.", "up.0."),
+        (r"^up2\.", "up.1."),
+        (r"^up3\.", "up.2."),
+        (r"^up4\.", "up.3."),
+        // Each stage's first block: a (transposed) convolution, BatchNorm, ReLU.
+        (r"^down\.(\d)\.0\.net\.0\.kernel$", "down.$1.entry.conv.weight"),
+        (r"^up\.(\d)\.0\.net\.0\.kernel$", "up.$1.entry.deconv.weight"),
+        (r"^(down|up)\.(\d)\.0\.net\.1\.", "$1.$2.entry.bn."),
+        // Then two residual blocks: down stages hold them beside the entry, up stages in a
+        // Sequential of their own.
+        (r"^down\.(\d)\.([12])\.", "down.$1.residual$2."),
+        (r"^down\.(\d)\.residual1\.", "down.$1.blocks.0."),
+        (r"^down\.(\d)\.residual2\.", "down.$1.blocks.1."),
+        (r"^up\.(\d)\.1\.([01])\.", "up.$1.blocks.$2."),
+        (r"\.blocks\.(\d)\.net\.0\.kernel$", ".blocks.$1.conv1.weight"),
+        (r"\.blocks\.(\d)\.net\.1\.", ".blocks.$1.bn1."),
+        (r"\.blocks\.(\d)\.net\.3\.kernel$", ".blocks.$1.conv2.weight"),
+        (r"\.blocks\.(\d)\.net\.4\.", ".blocks.$1.bn2."),
+        (r"\.blocks\.(\d)\.downsample\.0\.kernel$", ".blocks.$1.shortcut.0.weight"),
+        (r"\.blocks\.(\d)\.downsample\.1\.", ".blocks.$1.shortcut.1."),
+        (r"^classifier\.0\.", "head."),
     ],
 }];
 
@@ -147,6 +186,8 @@ pub fn import(
         ));
     }
     let mut model = (entry.build)(device);
+    // The file's own name of each tensor, by the name the release's map gives it.
+    let originals: HashMap<String, String>;
     let result = match format {
         Format::Safetensors => {
             // Read once: for the metadata's backbone here, and by the store below.
@@ -159,6 +200,10 @@ pub fn import(
                     ));
                 }
             }
+            let names = safetensors::SafeTensors::deserialize(&bytes)
+                .map(|f| f.names().into_iter().map(String::from).collect::<Vec<_>>())
+                .unwrap_or_default();
+            originals = renamings(keys, names);
             let mut store = SafetensorsStore::from_bytes(Some(bytes))
                 .with_from_adapter(adapter())
                 .skip_enum_variants(true)
@@ -188,12 +233,32 @@ pub fn import(
             tensors.sort_by(|a, b| a.name.cmp(&b.name));
             let remapper = KeyRemapper::from_patterns(keys.to_vec())
                 .map_err(|e| Error::Invalid(format!("a release key pattern: {e}")))?;
-            let (tensors, _) = remapper.remap(tensors);
+            let (tensors, renamed) = remapper.remap(tensors);
+            originals = renamed.into_iter().collect();
             model.apply(tensors, None, Some(Box::new(adapter())), true)
         }
     };
-    check(path, name, &result)?;
+    check(path, name, &result, &originals)?;
     Ok(model)
+}
+
+/// The names `keys` give `names` (applied in turn), each with the name it came from.
+fn renamings(keys: &[(&str, &str)], names: Vec<String>) -> HashMap<String, String> {
+    let pairs = KeyRemapper::from_patterns(keys.to_vec())
+        .map(|r| r.to_regex_pairs())
+        .unwrap_or_default();
+    names
+        .into_iter()
+        .map(|original| {
+            let mut name = original.clone();
+            for (pattern, to) in &pairs {
+                if pattern.is_match(&name) {
+                    name = pattern.replace_all(&name, to.as_str()).into_owned();
+                }
+            }
+            (name, original)
+        })
+        .collect()
 }
 
 fn unreadable(path: &Path, e: impl std::fmt::Display) -> Error {
@@ -212,7 +277,12 @@ fn safetensors_backbone(path: &Path, bytes: &[u8]) -> Result<Option<String>> {
 
 /// One line for the first problem of a load: a shape that differs, a tensor the network lacks,
 /// one the file has no place for.
-fn check(path: &Path, name: &str, result: &ApplyResult) -> Result<()> {
+fn check(
+    path: &Path,
+    name: &str,
+    result: &ApplyResult,
+    originals: &HashMap<String, String>,
+) -> Result<()> {
     if let Some(e) = result.errors.first() {
         return Err(Error::format(path, format!("backbone `{name}`: {e}")));
     }
@@ -235,6 +305,7 @@ fn check(path: &Path, name: &str, result: &ApplyResult) -> Result<()> {
     }
     let unexpected: Vec<&String> = result.unused.iter().filter(|k| !ignorable(k)).collect();
     if let Some(key) = unexpected.first() {
+        let key = originals.get(*key).unwrap_or(key);
         return Err(Error::format(
             path,
             format!(
