@@ -91,7 +91,10 @@ fn fixture() -> &'static Fixture {
         let root = tmp.path().to_path_buf();
         let protocol = common::smoke_protocol();
         let exp = root.join("adapt.toml");
-        let text = format!("protocol = {:?}\n{EXPERIMENT}", protocol.display().to_string());
+        let text = format!(
+            "protocol = {:?}\n{EXPERIMENT}",
+            protocol.display().to_string()
+        );
         std::fs::write(&exp, text).unwrap();
         let results = root.join("results");
         run(
@@ -202,7 +205,10 @@ fn a_bundle_holds_the_cells_model_memory_and_history() {
         assert_eq!(row.learnt, record.environment);
         assert_eq!(row.recalls.len(), k + 1);
         for (r, v) in row.recalls.iter().zip(&record.recall_at_1) {
-            assert_eq!(r.recall_at_1, *v, "the bundle's history is the cell's rows as read");
+            assert_eq!(
+                r.recall_at_1, *v,
+                "the bundle's history is the cell's rows as read"
+            );
             assert_eq!(r.evidence, Evidence::Test);
         }
     }
@@ -267,7 +273,10 @@ fn an_interrupted_adapt_rerun_writes_the_same_bundle() {
     }
     let report = adapt(&options(f, &out), &burn::tensor::Device::flex()).unwrap();
     assert_eq!(report.after, f.report.after);
-    let (a, b) = (Bundle::open(&f.adapted).unwrap(), Bundle::open(&out).unwrap());
+    let (a, b) = (
+        Bundle::open(&f.adapted).unwrap(),
+        Bundle::open(&out).unwrap(),
+    );
     // Checkpoints carry random parameter ids; their weights, the memory and the history
     // are the same.
     let device = burn::tensor::Device::flex();
@@ -323,7 +332,11 @@ fn bad_bundles_bags_and_outputs_are_refused_in_one_line() {
     }
     let memory = damaged.join("memory.json");
     let text = std::fs::read_to_string(&memory).unwrap();
-    std::fs::write(&memory, text.replacen("\"capacity\": 16", "\"capacity\": 17", 1)).unwrap();
+    std::fs::write(
+        &memory,
+        text.replacen("\"capacity\": 16", "\"capacity\": 17", 1),
+    )
+    .unwrap();
     let out = f.root.join("refused");
     let e = err(&AdaptOptions {
         bundle: damaged.clone(),

@@ -61,7 +61,9 @@ impl Command {
                     let recalls: Vec<String> = row
                         .recalls
                         .iter()
-                        .map(|r| format!("{} {:.1} ({})", r.site, r.recall_at_1, r.evidence.label()))
+                        .map(|r| {
+                            format!("{} {:.1} ({})", r.site, r.recall_at_1, r.evidence.label())
+                        })
                         .collect();
                     println!("after {}: R@1 {}", row.learnt, recalls.join(", "));
                 }

@@ -71,7 +71,9 @@ pub struct AdaptReport {
 impl AdaptReport {
     /// Each site's R@1 before and after the step, and the change, as a Markdown table.
     pub fn table(&self) -> String {
-        let mut t = String::from("| site | evidence | R@1 before | R@1 after | change |\n|---|---|---|---|---|\n");
+        let mut t = String::from(
+            "| site | evidence | R@1 before | R@1 after | change |\n|---|---|---|---|---|\n",
+        );
         for a in &self.after {
             let b = self.before.iter().find(|b| b.site == a.site);
             let (before, change) = match b {

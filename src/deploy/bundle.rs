@@ -137,14 +137,21 @@ impl Bundle {
                 ),
             ));
         }
-        for file in [MODEL, super::remembered::BANK_FILE, super::remembered::SCANS_FILE] {
+        for file in [
+            MODEL,
+            super::remembered::BANK_FILE,
+            super::remembered::SCANS_FILE,
+        ] {
             if !manifest.files.contains_key(file) {
                 return Err(Error::format(&path, format!("lists no `{file}`")));
             }
         }
         for (file, sum) in &manifest.files {
             if file.contains(['/', '\\']) || file.starts_with('.') {
-                return Err(Error::format(&path, format!("names `{file}` outside the bundle")));
+                return Err(Error::format(
+                    &path,
+                    format!("names `{file}` outside the bundle"),
+                ));
             }
             let found = sha256(&dir.join(file))?;
             if &found != sum {
@@ -170,7 +177,8 @@ impl Bundle {
     /// on `device`. A method that needs a head the bundle lacks starts it fresh.
     pub fn encoder(&self, projector: bool, device: &Device) -> Result<Encoder> {
         let name = &self.manifest.backbone;
-        let mut encoder = checkpoint::load_encoder(&self.checkpoint(), &self.dir.join(HEAD), name, device)?;
+        let mut encoder =
+            checkpoint::load_encoder(&self.checkpoint(), &self.dir.join(HEAD), name, device)?;
         encoder.head = match projector {
             true => encoder
                 .head
@@ -216,7 +224,11 @@ pub fn write(
     }
     if let Some(prompt) = &model.prompt {
         checkpoint::save_module(prompt, &checkpoint::prompt_path(&model_path))?;
-        files.push(checkpoint::prompt_path(Path::new(MODEL)).display().to_string());
+        files.push(
+            checkpoint::prompt_path(Path::new(MODEL))
+                .display()
+                .to_string(),
+        );
     }
     remembered.save(dir)?;
     files.extend(extra(dir)?);

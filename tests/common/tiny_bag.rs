@@ -164,4 +164,3 @@ impl TinyBag {
         w.finish().unwrap().into_inner()
     }
 }
-
