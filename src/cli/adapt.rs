@@ -31,15 +31,8 @@ pub struct Args {
     /// The new bundle (a folder; the input bundle is never modified)
     #[arg(long)]
     out: PathBuf,
-    /// The PointCloud2 topic (needed when the bag has several)
-    #[arg(long)]
-    cloud_topic: Option<String>,
-    /// The Odometry, PoseStamped or TFMessage topic (needed when the bag has several)
-    #[arg(long)]
-    pose_topic: Option<String>,
-    /// The frame whose poses place the scans (default: the clouds' frame_id)
-    #[arg(long)]
-    frame: Option<String>,
+    #[command(flatten)]
+    topics: super::ingest::Topics,
     #[command(flatten)]
     backend: BackendArg,
 }
@@ -57,9 +50,9 @@ impl Args {
                 backbone: self.backbone,
                 protocol: self.protocol,
                 out: self.out.clone(),
-                cloud_topic: self.cloud_topic,
-                pose_topic: self.pose_topic,
-                frame: self.frame,
+                cloud_topic: self.topics.cloud_topic,
+                pose_topic: self.topics.pose_topic,
+                frame: self.topics.frame,
                 progress: true,
             },
             &device,

@@ -3,6 +3,21 @@
 use crate::ros::{ingest, IngestOptions};
 use std::path::PathBuf;
 
+/// Which of a bag's streams are the scans and the poses, on every command that reads a bag
+/// into an environment.
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct Topics {
+    /// The PointCloud2 topic (needed when the bag has several)
+    #[arg(long)]
+    pub cloud_topic: Option<String>,
+    /// The Odometry, PoseStamped or TFMessage topic (needed when the bag has several)
+    #[arg(long)]
+    pub pose_topic: Option<String>,
+    /// The frame whose poses place the scans (default: the clouds' frame_id)
+    #[arg(long)]
+    pub frame: Option<String>,
+}
+
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// A ROS 2 bag (MCAP): PointCloud2 scans with Odometry, PoseStamped or TF poses become one
@@ -16,15 +31,8 @@ pub enum Command {
         /// Sequence name (default: the bag's file stem)
         #[arg(long)]
         sequence: Option<String>,
-        /// The PointCloud2 topic (needed when the bag has several)
-        #[arg(long)]
-        cloud_topic: Option<String>,
-        /// The Odometry, PoseStamped or TFMessage topic (needed when the bag has several)
-        #[arg(long)]
-        pose_topic: Option<String>,
-        /// The frame whose poses place the scans (default: the clouds' frame_id)
-        #[arg(long)]
-        frame: Option<String>,
+        #[command(flatten)]
+        topics: Topics,
         /// Add the drive as a test sequence (default: a training sequence)
         #[arg(long)]
         test: bool,
@@ -41,9 +49,7 @@ impl Command {
             bag,
             out,
             sequence,
-            cloud_topic,
-            pose_topic,
-            frame,
+            topics,
             test,
             after,
         } = self;
@@ -51,9 +57,9 @@ impl Command {
             bag,
             out,
             sequence,
-            cloud_topic,
-            pose_topic,
-            frame,
+            cloud_topic: topics.cloud_topic,
+            pose_topic: topics.pose_topic,
+            frame: topics.frame,
             test,
             after,
             progress: true,
