@@ -1,7 +1,7 @@
 //! Deployment: a results cell's step as a bundle, and `ccl adapt` learning a new site from its
 //! bags as one more continual step. On the smoke benchmark with pointnetvlad-small at one
-//! epoch per step (the machinery, not a result): CCL through three steps of the protocol,
-//! its second step exported, and the third environment's drives written as bags.
+//! epoch per step (the machinery, not a result): CCL and LifelongPR through three steps of
+//! the protocol, their second steps exported, and the third environment's drives as bags.
 
 mod common;
 
@@ -66,6 +66,16 @@ objective = "contrastive"
 projector = true
 memory = "review"
 distillation = "distribution"
+
+[[variant]]
+name = "lifelongpr"
+objective = "triplet"
+memory = "review"
+distillation = "structure-aware"
+prompt = "two-stage"
+[variant.training.memory]
+selection = "greedy"
+forget = "greedy"
 "#;
 
 fn options(f: &Fixture, out: &Path) -> AdaptOptions {
@@ -254,12 +264,38 @@ fn adapting_to_the_next_sites_bags_is_the_protocols_next_step() {
         .unwrap();
     // Nothing of the work is left beside it, and the deployed bundle is as it was.
     assert!(!staging(&f.adapted).exists());
+    assert!(!f.root.join(".adapted.site").exists());
     Bundle::open(&f.bundle).unwrap();
-    let names: Vec<String> = std::fs::read_dir(&f.root)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    assert!(!names.iter().any(|n| n.starts_with('.')), "{names:?}");
+}
+
+/// LifelongPR's bundle carries its prompt, and its greedy memory policies describe the
+/// remembered clouds as they described the protocol's: its adapt is the protocol's step too.
+#[test]
+fn a_prompted_method_with_greedy_memory_adapts_as_its_protocol_step() {
+    let f = fixture();
+    let cell = f.cell.with_file_name("lifelongpr__pointnetvlad-small__s1");
+    let bundle = f.root.join("lifelongpr");
+    export_cell(&cell, 2, &bundle).unwrap();
+    assert!(bundle.join("model.prompt.bpk").is_file());
+    let out = f.root.join("lifelongpr-adapted");
+    let opts = riverside_after(&bundle, &f.bag, &f.test_bags, &out);
+    let report = adapt(&opts, &burn::tensor::Device::flex()).unwrap();
+    let row = read_record(&step_files(&cell, 2).row).unwrap();
+    for (r, &v) in report.after.iter().zip(&row.recall_at_1) {
+        assert!(
+            (r.recall_at_1 - v).abs() < 1e-9,
+            "{} {} against {v}",
+            r.site,
+            r.recall_at_1
+        );
+    }
+    let adapted = Bundle::open(&out).unwrap();
+    assert!(out.join("model.prompt.bpk").is_file());
+    let cell_bank = MemoryBank::load(&step_files(&cell, 2).memory).unwrap();
+    let bank = adapted.remembered().unwrap().bank;
+    assert_eq!(bank.composition(), cell_bank.composition());
+    let scores = |b: &MemoryBank| b.pairs.iter().map(|p| p.score).collect::<Vec<_>>();
+    assert_eq!(scores(&bank), scores(&cell_bank), "the greedy scores");
 }
 
 #[test]

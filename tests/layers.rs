@@ -26,6 +26,7 @@ const LAYERS: &[&str] = &[
     "inspect",
     "localize",
     "experiment",
+    "deploy",
     "bench",
     "cli",
 ];
