@@ -389,30 +389,27 @@ fn bad_bundles_bags_and_outputs_are_refused_in_one_line() {
     let e = err(&options(f, &f.bundle));
     assert!(e.contains("never modified"), "{e}");
     // A bag whose poses miss the scans, and a bag of one scan.
-    let late = f.root.join("late.mcap");
-    let late_bag = TinyBag {
+    let late = TinyBag {
         pose_start: 10.0,
         ..Default::default()
     };
-    std::fs::write(&late, late_bag.bytes(Compression::None)).unwrap();
-    let e = err(&AdaptOptions {
-        bag: late,
-        test_bags: vec![],
-        ..options(f, &out)
-    });
-    assert!(e.contains("no pose in the scans' time range"), "{e}");
-    let short = f.root.join("short.mcap");
     let one_scan = TinyBag {
         scans: 1,
         ..Default::default()
     };
-    std::fs::write(&short, one_scan.bytes(Compression::None)).unwrap();
-    let e = err(&AdaptOptions {
-        bag: short,
-        test_bags: vec![],
-        ..options(f, &out)
-    });
-    assert!(e.contains("shorter than one training pair"), "{e}");
+    for (file, bag, why) in [
+        ("late.mcap", late, "no pose in the scans' time range"),
+        ("short.mcap", one_scan, "shorter than one training pair"),
+    ] {
+        let path = f.root.join(file);
+        std::fs::write(&path, bag.bytes(Compression::None)).unwrap();
+        let e = err(&AdaptOptions {
+            bag: path,
+            test_bags: vec![],
+            ..options(f, &out)
+        });
+        assert!(e.contains(why), "{e}");
+    }
     assert!(!out.exists() && !staging(&out).exists());
 
     // Through the command line: one line, a non-zero exit.
