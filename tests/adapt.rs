@@ -191,12 +191,8 @@ fn a_bundle_holds_the_cells_model_memory_and_history() {
     let protocol = Protocol::load(&common::smoke_protocol()).unwrap();
     for (e, name) in ["oxford", "dcc"].iter().enumerate() {
         let spec = protocol.environment(name).unwrap();
-        let training = LoadParts {
-            training: true,
-            test: false,
-            validation: false,
-        };
-        let env = ccl::data::environment::Environment::load(&protocol, spec, training).unwrap();
+        let env = ccl::data::environment::Environment::load(&protocol, spec, LoadParts::TRAINING)
+            .unwrap();
         let ours = remembered.bank.pairs.iter().filter(|p| p.environment == e);
         let theirs = bank.pairs.iter().filter(|p| p.environment == e);
         for (p, q) in ours.zip(theirs) {

@@ -179,6 +179,12 @@ impl LoadParts {
         test: true,
         validation: false,
     };
+    /// Training data alone (a bundle's memory is read from it).
+    pub const TRAINING: LoadParts = LoadParts {
+        training: true,
+        test: false,
+        validation: false,
+    };
     /// Training and validation data, for a sweep that must not see the test sets.
     pub const VALIDATION: LoadParts = LoadParts {
         training: true,

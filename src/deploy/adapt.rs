@@ -5,7 +5,7 @@
 //! and writes a new bundle with the new site's place index. The recall of every site before and
 //! after the step is the evidence that the old places were kept.
 
-use super::bundle::{self, staging, Bundle, Evidence, HistoryRow, Manifest, SiteRecall};
+use super::bundle::{self, Bundle, Evidence, HistoryRow, Manifest, SiteRecall};
 use super::remembered::{Remembered, Site};
 use crate::data::environment::{Environment, HeldOut, LoadParts, ScanSet};
 use crate::data::protocol::Protocol;
@@ -422,7 +422,6 @@ pub fn adapt(opts: &AdaptOptions, device: &Device) -> Result<AdaptReport> {
             Ok(vec![index_name.clone()])
         })
     })?;
-    debug_assert!(!staging(&opts.out).exists());
     Ok(AdaptReport {
         site,
         method: variant.name,

@@ -93,14 +93,9 @@ pub fn export_cell(cell: &Path, step: usize, out: &Path) -> Result<Manifest> {
         true => MemoryBank::load(&files.memory)?,
         false => MemoryBank::new(training.memory.pairs),
     };
-    let training_only = LoadParts {
-        training: true,
-        test: false,
-        validation: false,
-    };
     let envs = specs
         .iter()
-        .map(|spec| Environment::load(&protocol, spec, training_only))
+        .map(|spec| Environment::load(&protocol, spec, LoadParts::TRAINING))
         .collect::<Result<Vec<_>>>()?;
     let sets: Vec<&ScanSet> = envs.iter().map(|e| &e.training).collect();
     let remembered = Remembered::gather(&bank, &sets);
