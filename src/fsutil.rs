@@ -8,12 +8,32 @@ use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-fn temporary_name(path: &Path) -> PathBuf {
+/// `path`'s hidden sibling `.<name>.<suffix>`, where work towards `path` is done.
+pub fn hidden_sibling(path: &Path, suffix: &str) -> PathBuf {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
+    path.with_file_name(format!(".{name}.{suffix}"))
+}
+
+fn temporary_name(path: &Path) -> PathBuf {
+    hidden_sibling(path, &format!("tmp{}", std::process::id()))
+}
+
+/// The folder [`replace_dir_atomic`] fills before renaming it to `dir`. Its name does not
+/// depend on the process, so what an interrupted call left is removed by the next one.
+pub fn staging_dir(dir: &Path) -> PathBuf {
+    hidden_sibling(dir, "partial")
+}
+
+/// A folder removed when this goes out of scope, whether the work in it succeeded or not.
+pub struct RemovedOnDrop(pub PathBuf);
+
+impl Drop for RemovedOnDrop {
+    fn drop(&mut self) {
+        let _ = fs::remove_dir_all(&self.0);
+    }
 }
 
 /// Writes `path` atomically through a buffered writer handed to `fill`.
@@ -43,11 +63,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic_with(path, |w| w.write_all(bytes))
 }
 
-/// Replaces the directory `dir` by the one `fill` builds in a temporary sibling directory.
+/// Replaces the directory `dir` by the one `fill` builds in its [`staging_dir`].
 ///
 /// A failure inside `fill` leaves the previous `dir` (if any) untouched.
 pub fn replace_dir_atomic(dir: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let tmp = temporary_name(dir);
+    let tmp = staging_dir(dir);
     if tmp.exists() {
         fs::remove_dir_all(&tmp).at(&tmp)?;
     }

@@ -21,6 +21,18 @@ fn fixture() -> PathBuf {
     fixtures().join("pointnetvlad-small.pth")
 }
 
+/// The fixture's state dict in ccl's pointnetvlad-small.
+fn fixture_model() -> Backbone {
+    import(
+        &fixture(),
+        Format::Pytorch,
+        "pointnetvlad-small",
+        None,
+        &flex(),
+    )
+    .unwrap()
+}
+
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/weights")
 }
@@ -93,14 +105,7 @@ fn describe(model: &Backbone, points: usize) -> Vec<f32> {
 
 #[test]
 fn a_pytorch_state_dict_lands_on_the_right_parameters_in_the_right_layouts() {
-    let model = import(
-        &fixture(),
-        Format::Pytorch,
-        "pointnetvlad-small",
-        None,
-        &flex(),
-    )
-    .unwrap();
+    let model = fixture_model();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("p.safetensors");
     export_safetensors(&model, "pointnetvlad-small", &out).unwrap();
@@ -151,14 +156,7 @@ fn a_minkloc3d_release_state_dict_comes_in_through_its_key_map() {
 /// PointNetVLAD computes from them (bench/torch_weights.py --describe, committed beside it).
 #[test]
 fn a_pytorch_state_dict_gives_pytorchs_descriptors() {
-    let model = import(
-        &fixture(),
-        Format::Pytorch,
-        "pointnetvlad-small",
-        None,
-        &flex(),
-    )
-    .unwrap();
+    let model = fixture_model();
     let text =
         std::fs::read_to_string(fixtures().join("pointnetvlad-small.descriptors.json")).unwrap();
     let torch: serde_json::Value = serde_json::from_str(&text).unwrap();

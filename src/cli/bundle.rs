@@ -30,12 +30,7 @@ impl Command {
     pub fn run(self) -> anyhow::Result<()> {
         match self {
             Command::Export { cell, step, out } => {
-                let m = export_cell(&cell, step, &out)?;
-                let pairs: usize = std::fs::read_to_string(out.join("memory.json"))
-                    .ok()
-                    .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                    .and_then(|v| v["pairs"].as_array().map(Vec::len))
-                    .unwrap_or(0);
+                let (m, pairs) = export_cell(&cell, step, &out)?;
                 println!(
                     "wrote {}: {} {} after {} ({} sites, {pairs} remembered pairs)",
                     out.display(),

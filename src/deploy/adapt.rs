@@ -12,6 +12,7 @@ use crate::data::protocol::Protocol;
 use crate::error::{Error, IoContext, Result};
 use crate::eval::learned::evaluate_held_out;
 use crate::experiment::config::Variant;
+use crate::fsutil::{hidden_sibling, RemovedOnDrop};
 use crate::learn::learner::ContinualLearner;
 use crate::learn::strategy::{Memory, METHODS};
 use crate::learn::stream::Stream;
@@ -97,24 +98,6 @@ impl AdaptReport {
 /// The place index of the new site in the new bundle.
 pub fn index_file(site: &str) -> String {
     format!("{site}.index")
-}
-
-/// The folder the bag is ingested into while `out` is made, beside it.
-fn site_folder(out: &Path) -> PathBuf {
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    out.with_file_name(format!(".{name}.site"))
-}
-
-/// Removes the ingested site when the step ends, finished or not.
-struct Scratch(PathBuf);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 /// The method to train with: `name` of [`METHODS`], or the bundle's own.
@@ -304,7 +287,8 @@ pub fn adapt(opts: &AdaptOptions, device: &Device) -> Result<AdaptReport> {
     let entry = backbone(&m.backbone)?;
     let remembered = deployed.remembered()?;
 
-    let scratch = Scratch(site_folder(&opts.out));
+    // The folder the bag is ingested into while `out` is made, beside it.
+    let scratch = RemovedOnDrop(hidden_sibling(&opts.out, "site"));
     if scratch.0.exists() {
         // An interrupted adapt's ingest: started over.
         std::fs::remove_dir_all(&scratch.0).at(&scratch.0)?;

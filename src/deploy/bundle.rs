@@ -10,7 +10,7 @@
 use super::remembered::{Remembered, Site};
 use crate::error::{Error, IoContext, Result};
 use crate::experiment::config::Variant;
-use crate::fsutil::write_atomic;
+use crate::fsutil::{replace_dir_atomic, write_atomic};
 use crate::learn::config::TrainingConfig;
 use crate::model::checkpoint;
 use crate::model::encoder::{Encoder, PROJECTION_DIM};
@@ -245,9 +245,9 @@ pub fn write(
     )
 }
 
-/// Fills the folder `dir` by `fill` in a sibling staging folder renamed into place; a bundle
-/// already at `dir` is replaced, anything else there refused. An interrupted call leaves the
-/// staging folder, which the next call removes first.
+/// Fills the folder `dir` by `fill` in its staging folder renamed into place
+/// ([`replace_dir_atomic`]); a bundle already at `dir` is replaced, anything else there
+/// refused. An interrupted call leaves the staging folder, which the next call removes first.
 pub fn write_into(dir: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     if dir.exists() && !dir.join(MANIFEST).is_file() {
         return Err(Error::Invalid(format!(
@@ -255,26 +255,5 @@ pub fn write_into(dir: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<
             dir.display()
         )));
     }
-    let staging = staging(dir);
-    if staging.exists() {
-        std::fs::remove_dir_all(&staging).at(&staging)?;
-    }
-    std::fs::create_dir_all(&staging).at(&staging)?;
-    if let Err(e) = fill(&staging) {
-        let _ = std::fs::remove_dir_all(&staging);
-        return Err(e);
-    }
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).at(dir)?;
-    }
-    std::fs::rename(&staging, dir).at(dir)
-}
-
-/// The staging folder of the bundle `dir`: beside it, hidden.
-pub fn staging(dir: &Path) -> PathBuf {
-    let name = dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    dir.with_file_name(format!(".{name}.partial"))
+    replace_dir_atomic(dir, fill)
 }

@@ -31,8 +31,9 @@ struct CellSettings {
     training: Option<TrainingConfig>,
 }
 
-/// Writes step `step` (from 1) of the results cell `cell` as the bundle `out`.
-pub fn export_cell(cell: &Path, step: usize, out: &Path) -> Result<Manifest> {
+/// Writes step `step` (from 1) of the results cell `cell` as the bundle `out`; its manifest
+/// and the pairs its memory holds.
+pub fn export_cell(cell: &Path, step: usize, out: &Path) -> Result<(Manifest, usize)> {
     let settings_path = cell.join("cell.toml");
     let text = std::fs::read_to_string(&settings_path).at(&settings_path)?;
     let s: CellSettings = toml::from_str(&text)
@@ -120,5 +121,5 @@ pub fn export_cell(cell: &Path, step: usize, out: &Path) -> Result<Manifest> {
     bundle::write_into(out, |dir| {
         bundle::write(dir, manifest.clone(), &model, &remembered, |_| Ok(vec![]))
     })?;
-    Ok(manifest)
+    Ok((manifest, remembered.bank.pairs.len()))
 }

@@ -14,7 +14,7 @@ use super::topics::{bag_topics, choose, cloud_topic};
 use crate::data::mulran::{self, Pose};
 use crate::data::protocol::{EnvironmentSpec, Format, Protocol};
 use crate::error::{Error, IoContext, Result};
-use crate::fsutil::{relative_path, write_atomic};
+use crate::fsutil::{hidden_sibling, relative_path, write_atomic, RemovedOnDrop};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::path::{Path, PathBuf};
@@ -64,15 +64,6 @@ impl IngestReport {
 
     pub fn megabytes_per_second(&self) -> f64 {
         self.bytes as f64 / 1e6 / self.seconds.max(1e-9)
-    }
-}
-
-/// Removes the staging folder unless the ingest succeeded.
-struct Staging(PathBuf);
-
-impl Drop for Staging {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
 
@@ -131,10 +122,11 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
     reader.only_channels(HashSet::from([cloud.channel.id, pose.channel.id]));
 
     std::fs::create_dir_all(&opts.out).at(&opts.out)?;
-    let staging = Staging(
-        opts.out
-            .join(format!(".{sequence}.ingest{}", std::process::id())),
-    );
+    // Removed unless the ingest succeeded (then it was renamed into place).
+    let staging = RemovedOnDrop(hidden_sibling(
+        &seq_dir,
+        &format!("ingest{}", std::process::id()),
+    ));
     let scan_dir = staging.0.join("Ouster");
     std::fs::create_dir_all(&scan_dir).at(&scan_dir)?;
 
