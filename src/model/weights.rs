@@ -14,10 +14,11 @@ use super::{backbone, Backbone};
 use crate::error::{Error, Result};
 use crate::fsutil::write_atomic;
 use burn::module::Module;
+use burn::store::burn_pack::Tensor as PackTensor;
 use burn::store::pytorch_reader::PytorchReader;
 use burn::store::{
     bridge, ApplyResult, BurnToPyTorchAdapter, ChainAdapter, KeyRemapper, ModuleSnapshot,
-    PyTorchToBurnAdapter, SafetensorsStore,
+    ModuleStore, PyTorchToBurnAdapter, SafetensorsStore,
 };
 use burn::tensor::Device;
 use std::collections::HashMap;
@@ -178,17 +179,14 @@ pub fn import(
         engine: release.map_or(Engine::Minkowski, |r| r.engine),
         direction: Direction::Import,
     };
-    let adapter = || ChainAdapter::new(PyTorchToBurnAdapter, kernels);
+    let adapter = ChainAdapter::new(PyTorchToBurnAdapter, kernels);
     if !path.is_file() {
         return Err(Error::io(
             path,
             std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
         ));
     }
-    let mut model = (entry.build)(device);
-    // The file's own name of each tensor, by the name the release's map gives it.
-    let originals: HashMap<String, String>;
-    let result = match format {
+    let mut tensors: Vec<PackTensor> = match format {
         Format::Safetensors => {
             // Read once: for the metadata's backbone here, and by the store below.
             let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
@@ -200,21 +198,9 @@ pub fn import(
                     ));
                 }
             }
-            let names = safetensors::SafeTensors::deserialize(&bytes)
-                .map(|f| f.names().into_iter().map(String::from).collect::<Vec<_>>())
-                .unwrap_or_default();
-            originals = renamings(keys, names);
-            let mut store = SafetensorsStore::from_bytes(Some(bytes))
-                .with_from_adapter(adapter())
-                .skip_enum_variants(true)
-                .allow_partial(true)
-                .validate(false);
-            for (from, to) in keys {
-                store = store.with_key_remapping(*from, *to);
-            }
-            model
-                .load_from(&mut store)
-                .map_err(|e| unreadable(path, e))?
+            let mut store = SafetensorsStore::from_bytes(Some(bytes));
+            let tensors = store.get_all_tensors().map_err(|e| unreadable(path, e))?;
+            tensors.values().cloned().collect()
         }
         Format::Pytorch => {
             let mut reader = PytorchReader::new(path).map_err(|e| unreadable(path, e))?;
@@ -225,40 +211,23 @@ pub fn import(
                     reader = nested;
                 }
             }
-            let mut tensors: Vec<_> = reader
+            reader
                 .into_tensors()
                 .into_values()
                 .map(bridge::from_pytorch)
-                .collect();
-            tensors.sort_by(|a, b| a.name.cmp(&b.name));
-            let remapper = KeyRemapper::from_patterns(keys.to_vec())
-                .map_err(|e| Error::Invalid(format!("a release key pattern: {e}")))?;
-            let (tensors, renamed) = remapper.remap(tensors);
-            originals = renamed.into_iter().collect();
-            model.apply(tensors, None, Some(Box::new(adapter())), true)
+                .collect()
         }
     };
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let remapper = KeyRemapper::from_patterns(keys.to_vec())
+        .map_err(|e| Error::Invalid(format!("a release key pattern: {e}")))?;
+    let (tensors, renamed) = remapper.remap(tensors);
+    // The file's own name of each tensor, by the name the release's map gives it.
+    let originals: HashMap<String, String> = renamed.into_iter().collect();
+    let mut model = (entry.build)(device);
+    let result = model.apply(tensors, None, Some(Box::new(adapter)), true);
     check(path, name, &result, &originals)?;
     Ok(model)
-}
-
-/// The names `keys` give `names` (applied in turn), each with the name it came from.
-fn renamings(keys: &[(&str, &str)], names: Vec<String>) -> HashMap<String, String> {
-    let pairs = KeyRemapper::from_patterns(keys.to_vec())
-        .map(|r| r.to_regex_pairs())
-        .unwrap_or_default();
-    names
-        .into_iter()
-        .map(|original| {
-            let mut name = original.clone();
-            for (pattern, to) in &pairs {
-                if pattern.is_match(&name) {
-                    name = pattern.replace_all(&name, to.as_str()).into_owned();
-                }
-            }
-            (name, original)
-        })
-        .collect()
 }
 
 fn unreadable(path: &Path, e: impl std::fmt::Display) -> Error {
