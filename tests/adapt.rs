@@ -342,9 +342,14 @@ fn without_test_data_the_memory_scores_the_sites_and_says_so() {
     // A memory proxy is what the remembered pairs give, by the multi-session protocol.
     let remembered: Remembered = Bundle::open(&f.bundle).unwrap().remembered().unwrap();
     let site = &Bundle::open(&f.bundle).unwrap().manifest.sites[0];
-    let (set, eval) = remembered.proxy_test(0, site);
+    let proxy = remembered.proxy_test(0, site);
     assert_eq!(
-        eval.query_mask(set.len()).iter().filter(|&&q| q).count(),
+        proxy
+            .eval
+            .query_mask(proxy.test.len())
+            .iter()
+            .filter(|&&q| q)
+            .count(),
         remembered.bank.composition()[0]
     );
     assert!((0.0..=100.0).contains(&r.after[0].recall_at_1));

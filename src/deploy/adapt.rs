@@ -6,7 +6,7 @@
 //! after the step is the evidence that the old places were kept.
 
 use super::bundle::{self, Bundle, Evidence, HistoryRow, Manifest, SiteRecall};
-use super::remembered::{Remembered, Site};
+use super::remembered::{site_environment, Remembered, Site};
 use crate::data::environment::{Environment, HeldOut, LoadParts, ScanSet};
 use crate::data::protocol::Protocol;
 use crate::error::{Error, IoContext, Result};
@@ -223,12 +223,12 @@ impl Scoring<'_> {
         let mut recalls = vec![];
         let mut unscored = vec![];
         for (e, site) in self.sites.iter().enumerate() {
+            let proxy;
             let (env, evidence) = match self.held_out.get(e).and_then(Option::as_ref) {
-                Some(env) => (env.clone(), Evidence::Test),
+                Some(env) => (env, Evidence::Test),
                 None if e < self.remembered.scans.len() => {
-                    let mut env = self.remembered.environment(e, site);
-                    (env.test, env.eval) = self.remembered.proxy_test(e, site);
-                    (env, Evidence::MemoryProxy)
+                    proxy = self.remembered.proxy_test(e, site);
+                    (&proxy, Evidence::MemoryProxy)
                 }
                 None => {
                     unscored.push(site.name.clone());
@@ -242,7 +242,7 @@ impl Scoring<'_> {
             let r = evaluate_held_out(
                 model,
                 self.points,
-                std::slice::from_ref(&env),
+                std::slice::from_ref(env),
                 HeldOut::Test,
                 self.batch,
                 self.device,
@@ -294,10 +294,15 @@ pub fn adapt(opts: &AdaptOptions, device: &Device) -> Result<AdaptReport> {
         std::fs::remove_dir_all(&scratch.0).at(&scratch.0)?;
     }
     let site_dir = scratch.0.join(&site);
-    let new_env = ingest_site(opts, &site_dir, m.points)?;
+    let mut new_env = ingest_site(opts, &site_dir, m.points)?;
     let k = m.sites.len();
     let mut sites = m.sites.clone();
     sites.push(Site::of(&new_env.spec));
+    // The new site's test drives are scored only: moved out of what the step trains on.
+    let new_test = (!opts.test_bags.is_empty()).then(|| {
+        let test = std::mem::take(&mut new_env.test);
+        site_environment(&sites[k], ScanSet::default(), test, new_env.eval.clone())
+    });
     let mut envs: Vec<Environment> = m
         .sites
         .iter()
@@ -318,7 +323,7 @@ pub fn adapt(opts: &AdaptOptions, device: &Device) -> Result<AdaptReport> {
 
     let protocol = opts.protocol.clone().or_else(|| m.protocol.clone());
     let mut held = held_out(protocol.as_deref(), &m.sites)?;
-    held.push((!opts.test_bags.is_empty()).then(|| envs[k].clone()));
+    held.push(new_test);
     let scoring = Scoring {
         sites: &sites,
         held_out: &held,

@@ -89,29 +89,17 @@ impl Remembered {
     /// Site `e` as an environment to train beside: its remembered scans as the training set,
     /// nothing held out.
     pub fn environment(&self, e: usize, site: &Site) -> Environment {
-        let mut spec = EnvironmentSpec::new(&site.name, Format::Mulran, ".");
-        spec.threshold_m = site.threshold_m;
-        spec.positive_m = site.positive_m;
-        spec.non_negative_m = Some(site.non_negative_m);
         let nothing = EvalProtocol::SingleSession {
             threshold_m: site.threshold_m,
             exclude_recent_s: 0.0,
             sequences: vec![],
         };
-        Environment {
-            spec,
-            training: self.scans[e].clone(),
-            test: ScanSet::default(),
-            eval: nothing.clone(),
-            validation: ScanSet::default(),
-            validation_eval: nothing,
-            warnings: LoadWarnings::default(),
-        }
+        site_environment(site, self.scans[e].clone(), ScanSet::default(), nothing)
     }
 
     /// Site `e`'s pairs as a retrieval test, the proxy for held-out data a deployed model no
     /// longer has: each anchor queries the site's positives, correct within `threshold_m`.
-    pub fn proxy_test(&self, e: usize, site: &Site) -> (ScanSet, EvalProtocol) {
+    pub fn proxy_test(&self, e: usize, site: &Site) -> Environment {
         let pairs = self.bank.pairs.iter().filter(|p| p.environment == e);
         let (queries, database) = pairs.map(|p| (p.anchor, p.positive)).unzip();
         // Two runs, as the multi-session protocol pairs them: the positives as the database
@@ -126,7 +114,7 @@ impl Remembered {
             threshold_m: site.threshold_m,
             sessions: vec![session(0, database, vec![]), session(1, vec![], queries)],
         };
-        (self.scans[e].clone(), eval)
+        site_environment(site, ScanSet::default(), self.scans[e].clone(), eval)
     }
 
     /// Writes the bank and the scans into the folder `dir`.
@@ -253,6 +241,29 @@ impl Remembered {
             }
         }
         Ok(Remembered { bank, scans })
+    }
+}
+
+/// An environment of `site`'s thresholds with these scans, scored by `eval` (on the test set;
+/// the validation split is empty).
+pub fn site_environment(
+    site: &Site,
+    training: ScanSet,
+    test: ScanSet,
+    eval: EvalProtocol,
+) -> Environment {
+    let mut spec = EnvironmentSpec::new(&site.name, Format::Mulran, ".");
+    spec.threshold_m = site.threshold_m;
+    spec.positive_m = site.positive_m;
+    spec.non_negative_m = Some(site.non_negative_m);
+    Environment {
+        spec,
+        training,
+        test,
+        validation: ScanSet::default(),
+        validation_eval: eval.clone(),
+        eval,
+        warnings: LoadWarnings::default(),
     }
 }
 

@@ -62,18 +62,8 @@ impl ModuleAdapter for KernelOrder {
         let dims = tensor.shape.to_vec();
         let (name, dtype) = (tensor.name.clone(), tensor.dtype);
         match (self.direction, &dims[..]) {
-            (Direction::Import, &[c_in, c_out]) => {
-                let shape = Shape::from([1, c_in, c_out]);
-                bridge::map_data(tensor, name, dtype, shape.clone(), move |d| {
-                    TensorData::from_bytes_vec(d.as_bytes().to_vec(), shape.clone(), d.dtype())
-                })
-            }
-            (Direction::Export, &[1, c_in, c_out]) => {
-                let shape = Shape::from([c_in, c_out]);
-                bridge::map_data(tensor, name, dtype, shape.clone(), move |d| {
-                    TensorData::from_bytes_vec(d.as_bytes().to_vec(), shape.clone(), d.dtype())
-                })
-            }
+            (Direction::Import, &[c_in, c_out]) => reshaped(tensor, [1, c_in, c_out].into()),
+            (Direction::Export, &[1, c_in, c_out]) => reshaped(tensor, [c_in, c_out].into()),
             (_, &[volume, _, _]) => {
                 let k = (1..=volume).find(|k| k * k * k >= volume).unwrap_or(1);
                 if k * k * k != volume {
@@ -91,6 +81,14 @@ impl ModuleAdapter for KernelOrder {
     fn clone_box(&self) -> Box<dyn ModuleAdapter> {
         Box::new(*self)
     }
+}
+
+/// `tensor`'s values under `shape` (of as many elements).
+fn reshaped(tensor: PackTensor, shape: Shape) -> PackTensor {
+    let (name, dtype) = (tensor.name.clone(), tensor.dtype);
+    bridge::map_data(tensor, name, dtype, shape.clone(), move |d| {
+        TensorData::from_bytes_vec(d.as_bytes().to_vec(), shape.clone(), d.dtype())
+    })
 }
 
 /// `data` [k³, …] with its first axis permuted by [`Engine::index`].
