@@ -3,8 +3,10 @@
 //!
 //! GeM is (mean of max(x, ε)^p)^(1/p) per cloud with a learnable p; Burn composes it from
 //! eight element-wise passes and an index-add. Here its forward is one pass that sums each
-//! cloud's powers (clouds in parallel), its backward two (each cloud's sums again, then every
-//! row's gradient), the powers by vectorised logarithms and exponentials ([`row_powers`]).
+//! cloud's powers (clouds in parallel), by vectorised logarithms and exponentials
+//! ([`row_powers`]); when a gradient is wanted it also keeps every value's slope x^(p−1)
+//! (in place of x, which the backward then does not need), so the backward is one product
+//! per value and no logarithm or exponential.
 //! The maximum, composed by padding every cloud's rows into a dense block, is one pass over
 //! each cloud's rows here, and its backward one pass that finds each maximum's row and one
 //! that writes the gradients. Other backends and dtypes take the compositions
@@ -32,6 +34,8 @@ pub(super) const POOLING: &str = "per-cloud pooling";
 pub struct CloudRows {
     cloud_of_row: Vec<usize>,
     rows: Vec<Vec<usize>>,
+    /// Each row's place when the rows are listed cloud by cloud (the order of GeM's slopes).
+    slot_of_row: Vec<usize>,
 }
 
 impl CloudRows {
@@ -41,7 +45,15 @@ impl CloudRows {
         for (r, &b) in cloud_of_row.iter().enumerate() {
             rows[b].push(r);
         }
-        CloudRows { cloud_of_row, rows }
+        let mut slot_of_row = vec![0; cloud_of_row.len()];
+        for (slot, &r) in rows.iter().flatten().enumerate() {
+            slot_of_row[r] = slot;
+        }
+        CloudRows {
+            cloud_of_row,
+            rows,
+            slot_of_row,
+        }
     }
 
     /// Each cloud's rows, in order.
@@ -60,27 +72,35 @@ pub fn cloud_max(x: Tensor<2>, clouds: Arc<CloudRows>) -> Tensor<2> {
 
 /// GeM of each cloud's rows: x [M, C] → [B, C], `p` [1].
 pub fn gem(x: Tensor<2>, p: Tensor<1>, eps: f64, clouds: Arc<CloudRows>) -> Tensor<2> {
-    let (out, _sums) = <burn::backend::Dispatch as CloudPoolOps>::gem(
+    Tensor::from_dispatch(<burn::backend::Dispatch as CloudPoolOps>::gem(
         x.into_dispatch(),
         p.into_dispatch(),
         eps,
         clouds,
-    );
-    Tensor::from_dispatch(out)
+    ))
 }
 
 /// The fused operations. Only flex implements them (and autodiff over flex).
 #[backend_extension(Flex, Autodiff)]
 pub trait CloudPoolOps: Backend {
-    /// Each cloud's (mean of max(x, eps)^p)^(1/p), [B, C], and the sums the backward takes
-    /// from it, [2, B, C]: Σ v and Σ v·ln x' over each cloud's rows (x' = max(x, eps),
-    /// v = x'^p), so that the backward computes the powers once, not twice.
+    /// Each cloud's (mean of max(x, eps)^p)^(1/p), [B, C].
     fn gem(
         x: FloatTensor<Self>,
         p: FloatTensor<Self>,
         eps: f64,
         clouds: Arc<CloudRows>,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>);
+    ) -> FloatTensor<Self>;
+
+    /// [`CloudPoolOps::gem`] and what its backward takes from it, so that the backward
+    /// computes no power again: the output; Σ v and Σ v·ln x' over each cloud's rows
+    /// (x' = max(x, eps), v = x'^p), [2, B, C]; and the slopes, x'^(p−1) where x ≥ eps and 0
+    /// elsewhere, [M, C], the rows listed cloud by cloud (in [`CloudRows`]' slots).
+    fn gem_for_backward(
+        x: FloatTensor<Self>,
+        p: FloatTensor<Self>,
+        eps: f64,
+        clouds: Arc<CloudRows>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
     /// Each cloud's maximum of every channel, [B, C] (−∞ for a cloud without rows).
     fn cloud_max(x: FloatTensor<Self>, clouds: Arc<CloudRows>) -> FloatTensor<Self>;
@@ -94,14 +114,14 @@ pub trait CloudPoolOps: Backend {
         grad: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
 
-    /// The gradients of x and p from the forward's `output`, its `sums` and the output's
-    /// `grad`.
+    /// The gradients of x and p from [`CloudPoolOps::gem_for_backward`]'s `output`, `sums`
+    /// and `slopes`, and the output's `grad`.
     fn gem_backward(
-        x: FloatTensor<Self>,
         p: FloatTensor<Self>,
-        pooling: (f64, Arc<CloudRows>),
+        clouds: Arc<CloudRows>,
         output: FloatTensor<Self>,
         sums: FloatTensor<Self>,
+        slopes: FloatTensor<Self>,
         grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>);
 }
@@ -112,72 +132,59 @@ const LANES: usize = 8;
 /// Rows whose sums [`cloud_sums`] adds in f32 before it adds them to its f64 totals.
 const GROUP: usize = 32;
 
-/// For every x of a row, x' = max(x, eps), its logarithm l and v = x'^p, computed as
-/// exp(p·ln x') (as the composition does), into `v` and `l`. `wide`'s vectorised logarithm
-/// and exponential: libm's scalar `expf` and `logf` were most of the fused GeM's time.
-fn row_powers(row: &[f32], (p, eps): (f32, f32), v: &mut [f32], l: &mut [f32]) {
+/// For every x of a row, x' = max(x, eps), its logarithm l, v = x'^p computed as
+/// exp(p·ln x') (as the composition does) and the slope x'^(p−1) = v / x' where x ≥ eps (0
+/// elsewhere), into `v`, `l` and `slope`. `wide`'s vectorised logarithm and exponential:
+/// libm's scalar `expf` and `logf` were most of the fused GeM's time.
+fn row_powers(row: &[f32], (p, eps): (f32, f32), [v, l, slope]: [&mut [f32]; 3]) {
     let power = |x: [f32; LANES]| {
-        let ln = f32x8::new(x).max(f32x8::splat(eps)).ln();
-        ((ln * f32x8::splat(p)).exp().to_array(), ln.to_array())
-    };
-    let chunks = row.chunks_exact(LANES);
-    let tail = chunks.remainder();
-    for ((x, v), l) in chunks
-        .zip(v.chunks_exact_mut(LANES))
-        .zip(l.chunks_exact_mut(LANES))
-    {
-        let (pv, pl) = power(x.try_into().expect("a chunk of LANES values"));
-        v.copy_from_slice(&pv);
-        l.copy_from_slice(&pl);
-    }
-    if !tail.is_empty() {
-        // The last values, padded with ones, so that they take the same arithmetic.
-        let mut x = [1.0; LANES];
-        x[..tail.len()].copy_from_slice(tail);
-        let (pv, pl) = power(x);
-        let start = row.len() - tail.len();
-        v[start..].copy_from_slice(&pv[..tail.len()]);
-        l[start..].copy_from_slice(&pl[..tail.len()]);
-    }
-}
-
-/// GeM's gradient of one row, `scale` · x^(p−1) where x ≥ eps and 0 elsewhere, into `dx`:
-/// the power as exp((p − 1)·ln x), vectorised as [`row_powers`], mask and product included.
-fn row_gradient(row: &[f32], scale: &[f32], (p, eps): (f32, f32), dx: &mut [f32]) {
-    let gradient = |x: [f32; LANES], k: [f32; LANES]| {
         let (x, eps) = (f32x8::new(x), f32x8::splat(eps));
-        let slope = (x.max(eps).ln() * f32x8::splat(p - 1.0)).exp() * f32x8::new(k);
-        x.simd_ge(eps).bitselect(slope, f32x8::ZERO).to_array()
+        let ln = x.max(eps).ln();
+        let v = (ln * f32x8::splat(p)).exp();
+        let slope = x.simd_ge(eps).bitselect(v / x, f32x8::ZERO);
+        [v.to_array(), ln.to_array(), slope.to_array()]
     };
-    let chunks = row.chunks_exact(LANES);
-    let tail = chunks.remainder();
-    for ((x, k), d) in chunks
-        .zip(scale.chunks_exact(LANES))
-        .zip(dx.chunks_exact_mut(LANES))
-    {
-        let lanes = |v: &[f32]| v.try_into().expect("a chunk of LANES values");
-        d.copy_from_slice(&gradient(lanes(x), lanes(k)));
+    let whole = row.len() - row.len() % LANES;
+    for at in (0..whole).step_by(LANES) {
+        let lanes = at..at + LANES;
+        let [pv, pl, ps] = power(row[lanes.clone()].try_into().expect("LANES values"));
+        v[lanes.clone()].copy_from_slice(&pv);
+        l[lanes.clone()].copy_from_slice(&pl);
+        slope[lanes].copy_from_slice(&ps);
     }
-    if !tail.is_empty() {
-        let start = row.len() - tail.len();
-        let (mut x, mut k) = ([1.0; LANES], [0.0; LANES]);
-        x[..tail.len()].copy_from_slice(tail);
-        k[..tail.len()].copy_from_slice(&scale[start..]);
-        dx[start..].copy_from_slice(&gradient(x, k)[..tail.len()]);
+    if whole < row.len() {
+        // The last values, padded with ones, so that they take the same arithmetic.
+        let tail = whole..row.len();
+        let mut x = [1.0; LANES];
+        x[..tail.len()].copy_from_slice(&row[tail.clone()]);
+        let [pv, pl, ps] = power(x);
+        v[tail.clone()].copy_from_slice(&pv[..tail.len()]);
+        l[tail.clone()].copy_from_slice(&pl[..tail.len()]);
+        slope[tail.clone()].copy_from_slice(&ps[..tail.len()]);
     }
 }
 
 /// Per channel of one cloud, Σ v and Σ v·ln x' over its rows ([`row_powers`]), in f32 over
-/// groups of [`GROUP`] rows, the groups added in f64.
-fn cloud_sums(xs: &[f32], c: usize, rows: &[usize], power: (f32, f32)) -> (Vec<f64>, Vec<f64>) {
+/// groups of [`GROUP`] rows, the groups added in f64; each row's slope into its row of
+/// `slopes` when given (the cloud's rows in order, [rows, C]).
+fn cloud_sums(
+    (xs, c): (&[f32], usize),
+    rows: &[usize],
+    power: (f32, f32),
+    mut slopes: Option<&mut [f32]>,
+) -> (Vec<f64>, Vec<f64>) {
     let (mut powers, mut log_sums) = (vec![0.0f64; c], vec![0.0f64; c]);
-    let (mut v, mut l) = (vec![0.0f32; c], vec![0.0f32; c]);
+    let (mut v, mut l, mut scratch) = (vec![0.0f32; c], vec![0.0f32; c], vec![0.0f32; c]);
     let (mut group_powers, mut group_logs) = (vec![0.0f32; c], vec![0.0f32; c]);
-    for group in rows.chunks(GROUP) {
+    for (g, group) in rows.chunks(GROUP).enumerate() {
         group_powers.fill(0.0);
         group_logs.fill(0.0);
-        for &r in group {
-            row_powers(&xs[r * c..(r + 1) * c], power, &mut v, &mut l);
+        for (j, &r) in group.iter().enumerate() {
+            let slope = match slopes.as_deref_mut() {
+                Some(slopes) => &mut slopes[(g * GROUP + j) * c..][..c],
+                None => &mut scratch[..],
+            };
+            row_powers(&xs[r * c..(r + 1) * c], power, [&mut v, &mut l, slope]);
             for (((s, t), &v), &l) in group_powers.iter_mut().zip(&mut group_logs).zip(&v).zip(&l) {
                 *s += v;
                 *t += v * l;
@@ -193,6 +200,34 @@ fn cloud_sums(xs: &[f32], c: usize, rows: &[usize], power: (f32, f32)) -> (Vec<f
             .for_each(|(s, &g)| *s += g as f64);
     }
     (powers, log_sums)
+}
+
+/// Each cloud's GeM from its sums, [B, C], and the sums as [`CloudPoolOps::gem_for_backward`]
+/// gives them.
+fn pooled(
+    clouds: &CloudRows,
+    c: usize,
+    p: f32,
+    per_cloud: &[(Vec<f64>, Vec<f64>)],
+) -> (FlexTensor, FlexTensor) {
+    let b = clouds.rows.len();
+    let mut out = Vec::with_capacity(b * c);
+    let mut sums = vec![0.0f32; 2 * b * c];
+    let (powers, logs) = sums.split_at_mut(b * c);
+    for (k, (rows, (s, t))) in clouds.rows.iter().zip(per_cloud).enumerate() {
+        let n = rows.len().max(1) as f64;
+        out.extend(s.iter().map(|&s| (((s / n) as f32).ln() / p).exp()));
+        let at = k * c..(k + 1) * c;
+        powers[at.clone()]
+            .iter_mut()
+            .zip(s)
+            .for_each(|(o, &s)| *o = s as f32);
+        logs[at].iter_mut().zip(t).for_each(|(o, &t)| *o = t as f32);
+    }
+    (
+        owned(out, Shape::new([b, c])),
+        owned(sums, Shape::new([2, b, c])),
+    )
 }
 
 fn scalar(t: &FlexTensor) -> f32 {
@@ -262,55 +297,63 @@ impl CloudPoolOps for Flex {
         owned(x_grad, Shape::new([m, c]))
     }
 
-    fn gem(
+    fn gem(x: FlexTensor, p: FlexTensor, eps: f64, clouds: Arc<CloudRows>) -> FlexTensor {
+        let x = contiguous(x);
+        let c = dims(&x)[1];
+        let (xs, p, eps) = (values(&x), scalar(&p), eps as f32);
+        let per_cloud: Vec<_> = clouds
+            .rows
+            .par_iter()
+            .map(|rows| cloud_sums((xs, c), rows, (p, eps), None))
+            .collect();
+        pooled(&clouds, c, p, &per_cloud).0
+    }
+
+    fn gem_for_backward(
         x: FlexTensor,
         p: FlexTensor,
         eps: f64,
         clouds: Arc<CloudRows>,
-    ) -> (FlexTensor, FlexTensor) {
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
         let x = contiguous(x);
-        let (b, c) = (clouds.rows.len(), dims(&x)[1]);
-        let (xs, p, eps) = (values(&x), scalar(&p), eps as f32);
-        let per_cloud: Vec<(Vec<f64>, Vec<f64>)> = clouds
-            .rows
-            .par_iter()
-            .map(|rows| cloud_sums(xs, c, rows, (p, eps)))
-            .collect();
-        let mut out = Vec::with_capacity(b * c);
-        let mut sums = vec![0.0f32; 2 * b * c];
-        let (powers, logs) = sums.split_at_mut(b * c);
-        for (k, (rows, (s, t))) in clouds.rows.iter().zip(&per_cloud).enumerate() {
-            let n = rows.len().max(1) as f64;
-            out.extend(s.iter().map(|&s| (((s / n) as f32).ln() / p).exp()));
-            let at = k * c..(k + 1) * c;
-            powers[at.clone()]
-                .iter_mut()
-                .zip(s)
-                .for_each(|(o, &s)| *o = s as f32);
-            logs[at].iter_mut().zip(t).for_each(|(o, &t)| *o = t as f32);
-        }
-        (
-            owned(out, Shape::new([b, c])),
-            owned(sums, Shape::new([2, b, c])),
-        )
-    }
-
-    fn gem_backward(
-        x: FlexTensor,
-        p: FlexTensor,
-        pooling: (f64, Arc<CloudRows>),
-        output: FlexTensor,
-        sums: FlexTensor,
-        grad: FlexTensor,
-    ) -> (FlexTensor, FlexTensor) {
-        let (x, output, grad) = (contiguous(x), contiguous(output), contiguous(grad));
-        let (sums, (eps, clouds)) = (contiguous(sums), pooling);
         let [m, c] = dims(&x)[..] else {
             unreachable!("GeM pools [M, C] rows")
         };
-        let (xs, ys, gs) = (values(&x), values(&output), values(&grad));
+        let (xs, p, eps) = (values(&x), scalar(&p), eps as f32);
+        let mut slopes = vec![0.0f32; m * c];
+        let mut rest = &mut slopes[..];
+        let mut cloud_slopes = Vec::with_capacity(clouds.rows.len());
+        for rows in &clouds.rows {
+            let (this, after) = rest.split_at_mut(rows.len() * c);
+            cloud_slopes.push(this);
+            rest = after;
+        }
+        let per_cloud: Vec<_> = clouds
+            .rows
+            .par_iter()
+            .zip(cloud_slopes)
+            .map(|(rows, slopes)| cloud_sums((xs, c), rows, (p, eps), Some(slopes)))
+            .collect();
+        let (output, sums) = pooled(&clouds, c, p, &per_cloud);
+        (output, sums, owned(slopes, Shape::new([m, c])))
+    }
+
+    fn gem_backward(
+        p: FlexTensor,
+        clouds: Arc<CloudRows>,
+        output: FlexTensor,
+        sums: FlexTensor,
+        slopes: FlexTensor,
+        grad: FlexTensor,
+    ) -> (FlexTensor, FlexTensor) {
+        let (output, sums) = (contiguous(output), contiguous(sums));
+        let (slopes, grad) = (contiguous(slopes), contiguous(grad));
+        let [m, c] = dims(&slopes)[..] else {
+            unreachable!("GeM pools [M, C] rows")
+        };
+        let (ys, gs, slope) = (values(&output), values(&grad), values(&slopes));
         let (powers, logs) = values(&sums).split_at(ys.len());
-        let (p, eps) = (scalar(&p), eps as f32);
+        let p = scalar(&p) as f64;
         // y = mean^(1/p), mean = s / n, s = Σ v: ∂y/∂x = y · x^(p−1) / s where x ≥ eps, and
         // ∂y/∂p = y · (Σ v·ln x' / (p·s) − ln(mean) / p²).
         let per_cloud: Vec<(Vec<f32>, f64)> = clouds
@@ -325,7 +368,7 @@ impl CloudPoolOps for Flex {
                     .map(|ch| {
                         let gy = (g[ch] * y[ch]) as f64;
                         let (s, t) = (powers[b * c + ch] as f64, logs[b * c + ch] as f64);
-                        p_grad += gy * (t / (p as f64 * s) - (s / n).ln() / (p as f64).powi(2));
+                        p_grad += gy * (t / (p * s) - (s / n).ln() / p.powi(2));
                         (gy / s) as f32
                     })
                     .collect();
@@ -333,11 +376,13 @@ impl CloudPoolOps for Flex {
             })
             .collect();
         let mut x_grad = vec![0.0f32; m * c];
-        x_grad
-            .par_chunks_mut(c)
-            .zip(xs.par_chunks(c))
-            .zip(&clouds.cloud_of_row)
-            .for_each(|((dx, xr), &b)| row_gradient(xr, &per_cloud[b].0, (p, eps), dx));
+        x_grad.par_chunks_mut(c).enumerate().for_each(|(r, dx)| {
+            let scale = &per_cloud[clouds.cloud_of_row[r]].0;
+            let slope = &slope[clouds.slot_of_row[r] * c..][..c];
+            for ((d, &k), &w) in dx.iter_mut().zip(scale).zip(slope) {
+                *d = k * w;
+            }
+        });
         // Summed in cloud order, so the result does not depend on how threads split the work.
         let p_grad = per_cloud.iter().map(|(_, g)| g).sum::<f64>() as f32;
         (
@@ -370,21 +415,19 @@ impl<B: CloudPoolOps> Backward<B, 1> for CloudMaxBackward {
 struct GemBackward;
 
 impl<B: CloudPoolOps> Backward<B, 2> for GemBackward {
-    /// x, p, (eps, the clouds' rows), the output, the forward's sums.
+    /// p, the clouds' rows, what the forward left (its output, sums and slopes).
     type State = (
         FloatTensor<B>,
-        FloatTensor<B>,
-        (f64, Arc<CloudRows>),
-        FloatTensor<B>,
-        FloatTensor<B>,
+        Arc<CloudRows>,
+        (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>),
     );
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
         profile::operation(POOLING, || {
             let [node_x, node_p] = ops.parents;
             let grad = grads.consume::<B>(&ops.node);
-            let (x, p, pooling, output, sums) = ops.state;
-            let (x_grad, p_grad) = B::gem_backward(x, p, pooling, output, sums, grad);
+            let (p, clouds, (output, sums, slopes)) = ops.state;
+            let (x_grad, p_grad) = B::gem_backward(p, clouds, output, sums, slopes, grad);
             for (node, value) in [(node_x, x_grad), (node_p, p_grad)] {
                 if let Some(node) = node {
                     grads.register::<B>(node.id, value);
@@ -422,31 +465,37 @@ impl<B: CloudPoolOps, C: CheckpointStrategy> CloudPoolOps for Autodiff<B, C> {
         p: FloatTensor<Self>,
         eps: f64,
         clouds: Arc<CloudRows>,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+    ) -> FloatTensor<Self> {
         let (px, pp) = (x.primitive().clone(), p.primitive().clone());
-        let (out, sums) = B::gem(px.clone(), pp.clone(), eps, clouds.clone());
-        let out = match GemBackward
+        match GemBackward
             .prepare::<C>([x.node(), p.node()])
             .compute_bound()
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                prep.finish((px, pp, (eps, clouds), out.clone(), sums.clone()), out)
+                let parts = B::gem_for_backward(px, pp.clone(), eps, clouds.clone());
+                let output = parts.0.clone();
+                prep.finish((pp, clouds, parts), output)
             }
-            OpsKind::UnTracked(prep) => prep.finish(out),
-        };
-        (
-            out,
-            <Self as burn::backend::AutodiffBackend>::from_inner(sums),
-        )
+            OpsKind::UnTracked(prep) => prep.finish(B::gem(px, pp, eps, clouds)),
+        }
+    }
+
+    fn gem_for_backward(
+        _x: FloatTensor<Self>,
+        _p: FloatTensor<Self>,
+        _eps: f64,
+        _clouds: Arc<CloudRows>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        unreachable!("the autodiff GeM keeps its inner backend's parts itself")
     }
 
     fn gem_backward(
-        _x: FloatTensor<Self>,
         _p: FloatTensor<Self>,
-        _pooling: (f64, Arc<CloudRows>),
+        _clouds: Arc<CloudRows>,
         _output: FloatTensor<Self>,
         _sums: FloatTensor<Self>,
+        _slopes: FloatTensor<Self>,
         _grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
         unreachable!("the backward of the fused GeM is not differentiated again")

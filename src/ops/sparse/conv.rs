@@ -96,7 +96,7 @@ pub fn sparse_conv(
     } else {
         MapKind::Down
     };
-    let map = profile::operation("kernel maps", || x.context.map(x.stride, kernel, kind));
+    let map = profile::operation(map_name(kernel), || x.context.map(x.stride, kernel, kind));
     SparseTensor {
         features: convolve(x.features.clone(), weight, &map),
         stride: x.stride * stride as i32,
@@ -110,13 +110,23 @@ pub fn sparse_conv_transpose(x: &SparseTensor, weight: Tensor<3>, kernel: usize)
         x.stride >= 2,
         "a transposed convolution needs a downsampled input"
     );
-    let map = profile::operation("kernel maps", || {
+    let map = profile::operation(map_name(kernel), || {
         x.context.map(x.stride, kernel, MapKind::Up)
     });
     SparseTensor {
         features: convolve(x.features.clone(), weight, &map),
         stride: x.stride / 2,
         context: x.context.clone(),
+    }
+}
+
+/// The profile's name for building (or finding) a kernel map of `kernel`³ offsets.
+fn map_name(kernel: usize) -> &'static str {
+    match kernel {
+        2 => "kernel maps 2³",
+        3 => "kernel maps 3³",
+        5 => "kernel maps 5³",
+        _ => "kernel maps",
     }
 }
 
