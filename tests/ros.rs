@@ -139,7 +139,7 @@ fn streaming_and_indexed_reads_agree_and_scans_outside_the_poses_are_skipped() {
     let csv = std::fs::read(tmp.path().join("site/bag/global_pose.csv")).unwrap();
     assert_eq!(csv, outcomes[0].1);
     let e = ingest_bytes(&tf.bytes(Compression::Zstd), tmp.path(), |o| {
-        o.frame = Some("camera".into())
+        o.streams.frame = Some("camera".into())
     })
     .unwrap_err()
     .to_string();
@@ -165,20 +165,22 @@ fn ambiguous_missing_and_foreign_input_are_clear_errors() {
         "{e}"
     );
     let r = ingest_bytes(&two, tmp.path(), |o| {
-        o.cloud_topic = Some("/points_front".into())
+        o.streams.cloud_topic = Some("/points_front".into())
     })
     .unwrap();
     assert_eq!(r.cloud_topic, "/points_front");
-    let e = ingest_bytes(&two, tmp.path(), |o| o.cloud_topic = Some("/odom".into()))
-        .unwrap_err()
-        .to_string();
+    let e = ingest_bytes(&two, tmp.path(), |o| {
+        o.streams.cloud_topic = Some("/odom".into())
+    })
+    .unwrap_err()
+    .to_string();
     assert!(
         e.contains("nav_msgs/msg/Odometry") && e.contains("not sensor_msgs"),
         "{e}"
     );
     let e = ingest_bytes(&two, tmp.path(), |o| {
-        o.cloud_topic = Some("/points".into());
-        o.pose_topic = Some("/gps".into());
+        o.streams.cloud_topic = Some("/points".into());
+        o.streams.pose_topic = Some("/gps".into());
     })
     .unwrap_err()
     .to_string();

@@ -1,6 +1,6 @@
 //! `ccl ingest`: a robot's recording becomes an environment.
 
-use crate::ros::{ingest, IngestOptions};
+use crate::ros::{ingest, IngestOptions, Streams};
 use std::path::PathBuf;
 
 /// Which of a bag's streams are the scans and the poses, on every command that reads a bag
@@ -16,6 +16,16 @@ pub struct Topics {
     /// The frame whose poses place the scans (default: the clouds' frame_id)
     #[arg(long)]
     pub frame: Option<String>,
+}
+
+impl From<Topics> for Streams {
+    fn from(t: Topics) -> Streams {
+        Streams {
+            cloud_topic: t.cloud_topic,
+            pose_topic: t.pose_topic,
+            frame: t.frame,
+        }
+    }
 }
 
 #[derive(clap::Subcommand)]
@@ -57,9 +67,7 @@ impl Command {
             bag,
             out,
             sequence,
-            cloud_topic: topics.cloud_topic,
-            pose_topic: topics.pose_topic,
-            frame: topics.frame,
+            streams: topics.into(),
             test,
             after,
             progress: true,

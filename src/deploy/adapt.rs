@@ -19,7 +19,7 @@ use crate::learn::stream::Stream;
 use crate::localize::{BuildOptions, PlaceIndex};
 use crate::model::backbone;
 use crate::model::encoder::Encoder;
-use crate::ros::{ingest, IngestOptions};
+use crate::ros::{ingest, IngestOptions, Streams};
 use burn::module::Module;
 use burn::tensor::Device;
 use std::path::{Path, PathBuf};
@@ -42,9 +42,8 @@ pub struct AdaptOptions {
     /// The old sites' protocol, for their test splits (default: the one the manifest names).
     pub protocol: Option<PathBuf>,
     pub out: PathBuf,
-    pub cloud_topic: Option<String>,
-    pub pose_topic: Option<String>,
-    pub frame: Option<String>,
+    /// The streams of every drive.
+    pub streams: Streams,
     pub progress: bool,
 }
 
@@ -161,9 +160,7 @@ fn ingest_site(opts: &AdaptOptions, dir: &Path, points: usize) -> Result<Environ
         bag: bag.to_path_buf(),
         out: dir.to_path_buf(),
         sequence: None,
-        cloud_topic: opts.cloud_topic.clone(),
-        pose_topic: opts.pose_topic.clone(),
-        frame: opts.frame.clone(),
+        streams: opts.streams.clone(),
         test,
         after: None,
         progress: opts.progress,

@@ -28,16 +28,23 @@ pub struct IngestOptions {
     pub out: PathBuf,
     /// Sequence name (default: the bag's file stem).
     pub sequence: Option<String>,
-    pub cloud_topic: Option<String>,
-    pub pose_topic: Option<String>,
-    /// The frame whose poses place the scans (default: the clouds' `frame_id`, or the pose
-    /// stream's only frame).
-    pub frame: Option<String>,
+    pub streams: Streams,
     /// Make this a test sequence of the environment (default: a training sequence).
     pub test: bool,
     /// A protocol whose environments come before this one in `protocol.toml`.
     pub after: Option<PathBuf>,
     pub progress: bool,
+}
+
+/// Which of a bag's streams are the scans and the poses; each is found in the bag when not
+/// named (and refused as ambiguous when the bag has several).
+#[derive(Clone, Debug, Default)]
+pub struct Streams {
+    pub cloud_topic: Option<String>,
+    pub pose_topic: Option<String>,
+    /// The frame whose poses place the scans (default: the clouds' `frame_id`, or the pose
+    /// stream's only frame).
+    pub frame: Option<String>,
 }
 
 /// What an ingest did.
@@ -109,11 +116,11 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
 
     let mut reader = McapReader::open(bag)?;
     let topics = bag_topics(&mut reader, bag)?;
-    let cloud = cloud_topic(bag, &topics, opts.cloud_topic.as_deref())?;
+    let cloud = cloud_topic(bag, &topics, opts.streams.cloud_topic.as_deref())?;
     let pose = choose(
         bag,
         &topics,
-        opts.pose_topic.as_deref(),
+        opts.streams.pose_topic.as_deref(),
         "pose (nav_msgs/msg/Odometry, geometry_msgs/msg/PoseStamped, tf2_msgs/msg/TFMessage)",
         "--pose-topic",
         |t| t.kind.is_some_and(MessageKind::is_pose) && t.channel.topic != "/tf_static",
@@ -186,7 +193,7 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestReport> {
         &pose.channel.topic,
         &poses,
         &scans,
-        opts.frame.as_deref(),
+        opts.streams.frame.as_deref(),
     )?;
     poses.retain(|p| p.frame == frame);
     poses.sort_by_key(|p| p.ns);

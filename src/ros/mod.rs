@@ -11,4 +11,4 @@ pub mod pose;
 pub mod topics;
 
 pub use export::export_sequence;
-pub use ingest::{ingest, IngestOptions, IngestReport};
+pub use ingest::{ingest, IngestOptions, IngestReport, Streams};
