@@ -139,7 +139,8 @@ fn probe(device: &Device) -> std::result::Result<(), String> {
     }
 }
 
-/// Keeps `matrixmultiply`, the GEMM of ccl's own flex operations (and of the ndarray backend),
+/// Keeps `matrixmultiply`, the GEMM of ccl's own flex operations on CPUs without AVX-512 (and
+/// of the ndarray backend),
 /// on the calling thread. ccl calls it from rayon tasks that already occupy every core; its
 /// own thread pool on top of them would oversubscribe the cores. A `MATMUL_NUM_THREADS` the
 /// user sets is kept. Call it first thing in `main`, before any

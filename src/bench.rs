@@ -62,7 +62,8 @@ pub struct BenchReport {
     /// written before the sparse one name it `fused_norm`.
     pub fused: bool,
     /// The machine's f32 matrix-product rate, GFLOP/s: [`MATMUL_SIDE`]² products through
-    /// `matrixmultiply` (the kernels of ccl's fused operations), one block of rows per thread.
+    /// [`crate::ops::flex_op::gemm`] (the kernels of ccl's fused operations), one block of rows
+    /// per thread.
     pub matmul_gflops: f64,
     /// Work and rate of inference, of each phase of the training step and of the whole step.
     pub work: Vec<PhaseWork>,
@@ -160,7 +161,7 @@ fn work(
 }
 
 /// The CPU as `/proc/cpuinfo` names it, the threads rayon runs on, and whether the CPU has
-/// AVX-512 (the kernels `matrixmultiply` chooses at run time, and so ccl's speed against
+/// AVX-512 (the kernels ccl's products run, chosen at run time, and so ccl's speed against
 /// PyTorch, depend on it).
 pub fn machine() -> String {
     let model = std::fs::read_to_string("/proc/cpuinfo")

@@ -1,9 +1,10 @@
 //! Exact nearest-neighbour retrieval of global descriptors.
 //!
 //! Squared Euclidean distances come from one matrix product per block of queries
-//! (‖q‖² + ‖d‖² − 2·q·dᵀ, SGEMM through `matrixmultiply`), blocks run in parallel, and each
+//! (‖q‖² + ‖d‖² − 2·q·dᵀ, through [`crate::ops::flex_op::gemm`]), blocks run in parallel, and each
 //! query keeps its `n` best admissible matches. 25k × 3k × 256 takes about a second on 2 cores.
 
+use crate::ops::flex_op::{gemm, Matrix};
 use rayon::prelude::*;
 
 /// Row-major descriptors, one row per scan.
@@ -104,24 +105,8 @@ pub fn top_n_scored(
             let mut prod = vec![0.0f32; block.len() * m];
             if m > 0 {
                 // prod = q · dbᵀ  ([b, dim] × [dim, m]).
-                unsafe {
-                    matrixmultiply::sgemm(
-                        block.len(),
-                        dim,
-                        m,
-                        1.0,
-                        q.as_ptr(),
-                        dim as isize,
-                        1,
-                        db.as_ptr(),
-                        1,
-                        dim as isize,
-                        0.0,
-                        prod.as_mut_ptr(),
-                        m as isize,
-                        1,
-                    );
-                }
+                let (lhs, rhs) = (Matrix::row_major(&q, dim), Matrix::row_major(&db, dim).t());
+                gemm(lhs, rhs, &mut prod, (block.len(), dim, m), false);
             }
             block
                 .iter()

@@ -2,9 +2,9 @@
 //! [`super::pointwise`]'s 1×1 convolution, [`super::sparse::fused`]'s sparse convolution and
 //! NetVLAD's [`super::channel_softmax`] and [`super::weighted_sum`]):
 //! the switch that sends them back to Burn's composition, the test of whether a tensor may
-//! take them, raw f32 buffers, and a strided GEMM (`matrixmultiply`, whose kernel is chosen at
-//! run time: AVX-512 where the CPU has it, which flex's own matmul does not use by default),
-//! also into fresh buffers that are not zeroed first.
+//! take them, raw f32 buffers, and a strided GEMM whose kernel is chosen at run time (`gemm`'s
+//! AVX-512 kernels where the CPU has them, `matrixmultiply`'s elsewhere), also into fresh
+//! buffers that are not zeroed first.
 
 use burn::backend::flex::{FlexTensor, Layout};
 use burn::backend::{Bytes, DispatchDevice};
@@ -144,26 +144,82 @@ pub fn gemm(
     unsafe { sgemm(a, b, (c.as_mut_ptr(), c.len()), (m, k, n), beta) }
 }
 
-/// c = a · b into `c`'s m · n values, which need not be initialised: matrixmultiply writes
-/// every value of C and reads none when β = 0.
+/// c = a · b into `c`'s m · n values, which need not be initialised: both kernels write
+/// every value of C and read none when β = 0.
 fn gemm_fresh(a: Matrix, b: Matrix, c: &mut [MaybeUninit<f32>], (m, k, n): (usize, usize, usize)) {
     // SAFETY: `c` has room for `c.len()` values, and β = 0 reads none of them.
     unsafe { sgemm(a, b, (c.as_mut_ptr().cast(), c.len()), (m, k, n), 0.0) }
 }
 
-/// C ← a · b + β C through matrixmultiply, C the `c_len` values from `c`.
+/// C ← a · b + β C, C the `c.1` values from `c.0`: through `gemm`'s AVX-512 kernels where the
+/// CPU has them, else through `matrixmultiply`. On the blocks ccl's convolutions multiply (128
+/// rows, 20–256 wide) `gemm` ran 1.2–1.9× faster than `matrixmultiply` (itself on its AVX-512
+/// kernels) on an AVX-512 core; whether its AVX2 kernels beat `matrixmultiply`'s is not
+/// measured, so CPUs without AVX-512 keep `matrixmultiply`.
 ///
 /// # Safety
-/// `c` addresses `c_len` values, initialised unless β = 0.
+/// `c` addresses `c.1` values, initialised unless β = 0.
 unsafe fn sgemm(
     a: Matrix,
     b: Matrix,
-    (c, c_len): (*mut f32, usize),
+    c: (*mut f32, usize),
+    shape: (usize, usize, usize),
+    beta: f32,
+) {
+    let (m, k, n) = shape;
+    assert!(a.holds(m, k) && b.holds(k, n) && c.1 >= m * n);
+    // SAFETY: the assert bounds every element the three matrices address; the caller's
+    // promise for C.
+    unsafe {
+        if avx512() {
+            by_gemm(a, b, c.0, shape, beta)
+        } else {
+            by_matrixmultiply(a, b, c.0, shape, beta)
+        }
+    }
+}
+
+/// [`sgemm`] through `gemm` (which scales C by its `alpha` and the product by its `beta`).
+///
+/// # Safety
+/// As [`sgemm`], its bounds checked.
+unsafe fn by_gemm(a: Matrix, b: Matrix, c: *mut f32, (m, k, n): (usize, usize, usize), beta: f32) {
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c,
+            1,
+            n as isize,
+            beta != 0.0,
+            a.data.as_ptr(),
+            a.columns,
+            a.rows,
+            b.data.as_ptr(),
+            b.columns,
+            b.rows,
+            beta,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
+/// [`sgemm`] through `matrixmultiply`.
+///
+/// # Safety
+/// As [`sgemm`], its bounds checked.
+unsafe fn by_matrixmultiply(
+    a: Matrix,
+    b: Matrix,
+    c: *mut f32,
     (m, k, n): (usize, usize, usize),
     beta: f32,
 ) {
-    assert!(a.holds(m, k) && b.holds(k, n) && c_len >= m * n);
-    // SAFETY: the assert bounds every element the three matrices address.
     unsafe {
         matrixmultiply::sgemm(
             m,
@@ -180,7 +236,19 @@ unsafe fn sgemm(
             c,
             n as isize,
             1,
-        );
+        )
+    }
+}
+
+/// Whether this CPU runs AVX-512 (`gemm`'s fastest kernels).
+fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -262,6 +330,68 @@ pub fn products_by_rows(a: &[f32], b: Matrix, (rows, k, n): (usize, usize, usize
 }
 
 /// Seeded tensors for the fused operations' tests, which compare them with Burn's composition.
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Both kernels against a triple loop: row-major and transposed operands, C overwritten
+    /// and accumulated, block shapes of the convolutions and odd ones.
+    #[test]
+    fn both_kernels_compute_the_product_of_strided_matrices() {
+        let value =
+            |i: usize, salt: usize| ((i * 7919 + salt * 104_729) % 1000) as f32 / 500.0 - 1.0;
+        for (m, k, n) in [
+            (128, 32, 32),
+            (128, 64, 256),
+            (37, 1, 20),
+            (5, 81, 3),
+            (300, 20, 61),
+        ] {
+            for (transposed, accumulate) in
+                [(false, false), (true, false), (false, true), (true, true)]
+            {
+                let a: Vec<f32> = (0..m * k).map(|i| value(i, 1)).collect();
+                let b: Vec<f32> = (0..k * n).map(|i| value(i, 2)).collect();
+                let start: Vec<f32> = (0..m * n).map(|i| value(i, 3)).collect();
+                // a as [m, k]: row-major, or the transpose of a row-major [k, m].
+                let lhs = match transposed {
+                    false => Matrix::row_major(&a, k),
+                    true => Matrix::row_major(&a, m).t(),
+                };
+                let at = |r: usize, j: usize| match transposed {
+                    false => a[r * k + j],
+                    true => a[j * m + r],
+                };
+                let rhs = Matrix::row_major(&b, n);
+                let beta = if accumulate { 1.0 } else { 0.0 };
+                let expected: Vec<f64> = (0..m * n)
+                    .map(|i| {
+                        let (r, col) = (i / n, i % n);
+                        let dot: f64 = (0..k)
+                            .map(|j| at(r, j) as f64 * b[j * n + col] as f64)
+                            .sum();
+                        dot + beta as f64 * start[i] as f64
+                    })
+                    .collect();
+                for (name, kernel) in [
+                    ("gemm", by_gemm as unsafe fn(_, _, _, _, _)),
+                    ("matrixmultiply", by_matrixmultiply),
+                ] {
+                    let mut c = start.clone();
+                    // SAFETY: the operands hold [m, k], [k, n] and [m, n] values.
+                    unsafe { kernel(lhs, rhs, c.as_mut_ptr(), (m, k, n), beta) };
+                    for (got, want) in c.iter().zip(&expected) {
+                        assert!(
+                            (*got as f64 - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                            "{name} {m}×{k}×{n} transposed {transposed} accumulate {accumulate}: {got} against {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 pub mod test_tensors {
     use burn::tensor::{Device, Tensor, TensorData};

@@ -3,7 +3,7 @@
 //!
 //! Composed from Burn's ops it is a broadcast matmul into a freshly zeroed output and one more
 //! pass for the bias. Here each cloud's output starts as its bias and takes the product in
-//! place, through `matrixmultiply` (AVX-512 where the CPU has it); the backward runs the
+//! place, through [`super::flex_op::gemm`]; the backward runs the
 //! transposed products per cloud and sums the weight and bias gradients in cloud order, so the
 //! result does not depend on how threads split the work. Other backends and dtypes take the
 //! composition; both give the same numbers (tests below). Inference takes two variants without

@@ -4,7 +4,7 @@
 //!
 //! Composed from Burn's ops it is `x.matmul(assign.swap_dims(1, 2))`, whose backward copies
 //! the transposed views into fresh tensors first. Here all three products read the transposes
-//! in place through `matrixmultiply`, one cloud per task. Other backends and dtypes take the
+//! in place through [`super::flex_op::gemm`], one cloud per task. Other backends and dtypes take the
 //! composition; both give the same numbers (tests below).
 
 use super::flex_op::{self, clouds, contiguous, owned, products_per_cloud, values, Matrix};
