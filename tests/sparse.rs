@@ -459,9 +459,12 @@ fn lattice_clouds(pitch: f32) -> Vec<f32> {
 /// compositions on flex, against ndarray. LoGG3D-Net's 34 convolutions take minutes to
 /// compile on wgpu's software driver; and on these clouds, whose voxels all carry the same
 /// feature, its fused step after the SGD step differs from the composed one by up to 5e-3,
-/// varying from run to run, though each fused operation matches its composition on random
-/// input. The lattices lose a quarter of their points at random, so that fewer voxels share a
-/// neighbourhood.
+/// though each fused operation matches its composition on random input. The lattices lose a
+/// quarter of their points at random, so that fewer voxels share a neighbourhood. The weights
+/// are seeded: on such clouds a per-cloud maximum can be held by two rows equal to rounding,
+/// and which one wins (and takes the gradient) may differ between backends, so that for some
+/// initialisations the forward after the step differs by 1e-3 (logg3d-small, ndarray against
+/// flex: 3 of seeds 1–12, by 3e-4–3e-3; the other nine within 3e-6).
 #[test]
 fn backends_agree_on_a_sparse_training_step() {
     use burn::optim::{GradientsParams, SgdConfig};
@@ -477,7 +480,9 @@ fn backends_agree_on_a_sparse_training_step() {
             ccl::ops::flex_op::set_fused(fused);
             let dir = tempfile::tempdir().unwrap();
             let path = dir.path().join("m.bpk");
-            let net = (backbone(name).unwrap().build)(&flex());
+            let device = flex();
+            device.seed(1);
+            let net = (backbone(name).unwrap().build)(&device);
             let keep = random(2 * 512, 6);
             let clouds: Vec<f32> = lattice_clouds(net.voxel().unwrap())
                 .chunks(3)
