@@ -477,6 +477,7 @@ mod tests {
 
     #[test]
     fn every_policy_pair_fills_the_bank_with_valid_pairs_deterministically() {
+        let dir = tempfile::tempdir().unwrap();
         for (selection, _) in SELECTIONS {
             for (forget, _) in FORGETTINGS {
                 let p = policy(selection, forget);
@@ -491,6 +492,13 @@ mod tests {
                 };
                 let bank = run();
                 assert_eq!(bank, run(), "{p:?} is not deterministic");
+                let file = dir.path().join("memory.json");
+                bank.save(&file).unwrap();
+                assert_eq!(
+                    MemoryBank::load(&file).unwrap(),
+                    bank,
+                    "{p:?}: scores changed on disk"
+                );
                 let tuples = line(400);
                 for pair in &bank.pairs {
                     assert!(tuples.positives[pair.anchor].contains(&(pair.positive as u32)));
