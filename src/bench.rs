@@ -198,7 +198,15 @@ pub fn peak_rss_mb() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
-/// Times `iterations` inference batches and training steps (after one warm-up of each).
+/// Training steps run before the timed ones. The process's footprint grows over the first few
+/// (every batch's buffers have other sizes), and memory the process touches for the first time
+/// is zeroed by the kernel as it faults in: after one warm-up step, minkloc3d-small's next four
+/// steps spent some 15 % of their time in those faults (their 1×1 products ran 4–7× slower
+/// than in inference); after three, those products run at inference's rate.
+const WARM_UP_STEPS: usize = 3;
+
+/// Times `iterations` inference batches and training steps (after warm-up passes and
+/// [`WARM_UP_STEPS`] steps).
 pub fn bench(
     name: &str,
     backend: BackendKind,
@@ -272,7 +280,7 @@ pub fn bench(
         &train_device,
     );
     learner.train_step(
-        &synthetic_set(pairs, points, config.memory.pairs, strategy),
+        &synthetic_set(pairs * WARM_UP_STEPS, points, config.memory.pairs, strategy),
         1,
         7,
         false,

@@ -13,7 +13,7 @@ pub struct Args {
     /// Clouds per batch (pairs × 2)
     #[arg(long, default_value_t = 32)]
     batch: usize,
-    /// Timed batches of inference and of training, after one warm-up batch each
+    /// Timed batches of inference and of training, after warm-up batches of each
     #[arg(long, default_value_t = 5)]
     iterations: usize,
     /// The method whose training step is timed
