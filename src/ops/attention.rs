@@ -22,6 +22,9 @@ use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
+use simdeez::math::SimdMathF32Core;
+use simdeez::prelude::*;
+use simdeez::simd_runtime_generate;
 use wide::f32x8;
 
 /// The operation's name in `ccl bench --profile`.
@@ -104,20 +107,26 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     lanes.reduce_add() + tail
 }
 
-/// e^(x − max x) / Σ e^(x − max x) of `row`, in place, 8 values at a time.
-fn softmax_row(row: &mut [f32]) {
-    let peak = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut chunks = row.chunks_exact_mut(8);
-    for c in &mut chunks {
-        let e = (f32x8::new((&*c).try_into().expect("8 values")) - f32x8::splat(peak)).exp();
-        c.copy_from_slice(&e.to_array());
+simd_runtime_generate!(
+    /// e^(x − max x) / Σ e^(x − max x) of `row`, in place, as 2^((x − max x)·log2 e) at the
+    /// widest vectors the CPU has.
+    fn softmax_row(row: &mut [f32]) {
+        let peak = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let (lanes, whole) = (S::Vf32::WIDTH, row.len() - row.len() % S::Vf32::WIDTH);
+        let (shift, scale) = (S::Vf32::set1(peak), S::Vf32::set1(std::f32::consts::LOG2_E));
+        for at in (0..whole).step_by(lanes) {
+            let x = S::Vf32::load_from_slice(&row[at..]);
+            ((x - shift) * scale)
+                .exp2_u35()
+                .copy_to_slice(&mut row[at..]);
+        }
+        for x in &mut row[whole..] {
+            *x = ((*x - peak) * std::f32::consts::LOG2_E).exp2();
+        }
+        let total: f32 = row.iter().sum();
+        row.iter_mut().for_each(|x| *x /= total);
     }
-    for x in chunks.into_remainder() {
-        *x = (*x - peak).exp();
-    }
-    let total: f32 = row.iter().sum();
-    row.iter_mut().for_each(|x| *x /= total);
-}
+);
 
 /// `m` [n, d] row-major as [d, n]: each channel's values along the keys, contiguous.
 fn transposed(m: &[f32], n: usize, d: usize) -> Vec<f32> {
@@ -327,6 +336,22 @@ mod tests {
     use super::*;
     use crate::ops::flex_op::test_tensors::{assert_all_fused_equal, random, vector};
     use burn::tensor::Device;
+
+    /// The widest vectors this CPU has (chosen at run time) give the softmax that one value at
+    /// a time does, past the last whole vector too.
+    #[test]
+    fn every_vector_width_gives_the_scalar_softmax() {
+        let row: Vec<f32> = (0..67)
+            .map(|i| ((i * 37) % 23) as f32 * 0.9 - 9.0)
+            .collect();
+        let (mut fast, mut scalar) = (row.clone(), row);
+        softmax_row(&mut fast);
+        softmax_row_scalar(&mut scalar);
+        for (a, b) in fast.iter().zip(&scalar) {
+            assert!((a - b).abs() <= 1e-6 * b.abs().max(1e-6), "{a} against {b}");
+        }
+        assert!((fast.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+    }
 
     /// The output and the gradients of q, k and v of Σ attention(q, k, v) · r.
     fn run([b, h, l, s, d]: [usize; 5], fuse: bool) -> [Vec<f32>; 4] {

@@ -4,7 +4,7 @@
 //! GeM is (mean of max(x, ε)^p)^(1/p) per cloud with a learnable p; Burn composes it from
 //! eight element-wise passes and an index-add. Here its forward is one pass that sums each
 //! cloud's powers (clouds in parallel), by vectorised logarithms and exponentials
-//! ([`row_powers`]); when a gradient is wanted it also keeps every value's slope x^(p−1)
+//! ([`cloud_sums`]); when a gradient is wanted it also keeps every value's slope x^(p−1)
 //! (in place of x, which the backward then does not need), so the backward is one product
 //! per value and no logarithm or exponential.
 //! The maximum, composed by padding every cloud's rows into a dense block, is one pass over
@@ -23,8 +23,10 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
+use simdeez::math::SimdMathF32Core;
+use simdeez::prelude::*;
+use simdeez::simd_runtime_generate;
 use std::sync::Arc;
-use wide::f32x8;
 
 /// The profile's name for per-cloud pooling, composed or fused.
 pub(super) const POOLING: &str = "per-cloud pooling";
@@ -126,81 +128,71 @@ pub trait CloudPoolOps: Backend {
     ) -> (FloatTensor<Self>, FloatTensor<Self>);
 }
 
-/// Values per vector of [`row_powers`].
-const LANES: usize = 8;
-
 /// Rows whose sums [`cloud_sums`] adds in f32 before it adds them to its f64 totals.
 const GROUP: usize = 32;
 
-/// For every x of a row, x' = max(x, eps), its logarithm l, v = x'^p computed as
-/// exp(p·ln x') (as the composition does) and the slope x'^(p−1) = v / x' where x ≥ eps (0
-/// elsewhere), into `v`, `l` and `slope`. `wide`'s vectorised logarithm and exponential:
-/// libm's scalar `expf` and `logf` were most of the fused GeM's time.
-fn row_powers(row: &[f32], (p, eps): (f32, f32), [v, l, slope]: [&mut [f32]; 3]) {
-    let power = |x: [f32; LANES]| {
-        let (x, eps) = (f32x8::new(x), f32x8::splat(eps));
-        let ln = x.max(eps).ln();
-        let v = (ln * f32x8::splat(p)).exp();
-        let slope = x.simd_ge(eps).bitselect(v / x, f32x8::ZERO);
-        [v.to_array(), ln.to_array(), slope.to_array()]
-    };
-    let whole = row.len() - row.len() % LANES;
-    for at in (0..whole).step_by(LANES) {
-        let lanes = at..at + LANES;
-        let [pv, pl, ps] = power(row[lanes.clone()].try_into().expect("LANES values"));
-        v[lanes.clone()].copy_from_slice(&pv);
-        l[lanes.clone()].copy_from_slice(&pl);
-        slope[lanes].copy_from_slice(&ps);
-    }
-    if whole < row.len() {
-        // The last values, padded with ones, so that they take the same arithmetic.
-        let tail = whole..row.len();
-        let mut x = [1.0; LANES];
-        x[..tail.len()].copy_from_slice(&row[tail.clone()]);
-        let [pv, pl, ps] = power(x);
-        v[tail.clone()].copy_from_slice(&pv[..tail.len()]);
-        l[tail.clone()].copy_from_slice(&pl[..tail.len()]);
-        slope[tail.clone()].copy_from_slice(&ps[..tail.len()]);
-    }
-}
-
-/// Per channel of one cloud, Σ v and Σ v·ln x' over its rows ([`row_powers`]), in f32 over
-/// groups of [`GROUP`] rows, the groups added in f64; each row's slope into its row of
-/// `slopes` when given (the cloud's rows in order, [rows, C]).
-fn cloud_sums(
-    (xs, c): (&[f32], usize),
-    rows: &[usize],
-    power: (f32, f32),
-    mut slopes: Option<&mut [f32]>,
-) -> (Vec<f64>, Vec<f64>) {
-    let (mut powers, mut log_sums) = (vec![0.0f64; c], vec![0.0f64; c]);
-    let (mut v, mut l, mut scratch) = (vec![0.0f32; c], vec![0.0f32; c], vec![0.0f32; c]);
-    let (mut group_powers, mut group_logs) = (vec![0.0f32; c], vec![0.0f32; c]);
-    for (g, group) in rows.chunks(GROUP).enumerate() {
-        group_powers.fill(0.0);
-        group_logs.fill(0.0);
-        for (j, &r) in group.iter().enumerate() {
-            let slope = match slopes.as_deref_mut() {
-                Some(slopes) => &mut slopes[(g * GROUP + j) * c..][..c],
-                None => &mut scratch[..],
-            };
-            row_powers(&xs[r * c..(r + 1) * c], power, [&mut v, &mut l, slope]);
-            for (((s, t), &v), &l) in group_powers.iter_mut().zip(&mut group_logs).zip(&v).zip(&l) {
-                *s += v;
-                *t += v * l;
+simd_runtime_generate!(
+    /// Per channel of one cloud, Σ v and Σ v·ln x' over its rows (x' = max(x, eps),
+    /// v = x'^p = 2^(p·log2 x')), in f32 over groups of [`GROUP`] rows, the groups added in
+    /// f64; when `slopes` is given (the cloud's rows in order, [rows, C]), each value's slope
+    /// x'^(p−1) = v / x' where x ≥ eps (0 elsewhere) into it. Row by row, a vector of
+    /// channels at a time, at the widest vectors the CPU has (chosen at run time; a portable
+    /// build of `wide` has SSE2's four lanes only): the logarithms and exponentials are most
+    /// of the fused GeM's time.
+    fn cloud_sums(
+        xs: &[f32],
+        c: usize,
+        rows: &[usize],
+        p: f32,
+        eps: f32,
+        slopes: Option<&mut [f32]>,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let mut slopes = slopes;
+        let (mut powers, mut log_sums) = (vec![0.0f64; c], vec![0.0f64; c]);
+        let (mut group_powers, mut group_logs) = (vec![0.0f32; c], vec![0.0f32; c]);
+        let lanes = S::Vf32::WIDTH;
+        let whole = c - c % lanes;
+        let (pv, epsv) = (S::Vf32::set1(p), S::Vf32::set1(eps));
+        for (g, group) in rows.chunks(GROUP).enumerate() {
+            group_powers.fill(0.0);
+            group_logs.fill(0.0);
+            for (j, &r) in group.iter().enumerate() {
+                let row = &xs[r * c..(r + 1) * c];
+                let mut slope = slopes
+                    .as_deref_mut()
+                    .map(|s| &mut s[(g * GROUP + j) * c..][..c]);
+                for at in (0..whole).step_by(lanes) {
+                    let x = S::Vf32::load_from_slice(&row[at..]);
+                    let log2 = x.max(epsv).log2_u35();
+                    let v = (log2 * pv).exp2_u35();
+                    let s = S::Vf32::load_from_slice(&group_powers[at..]) + v;
+                    let t = S::Vf32::load_from_slice(&group_logs[at..]) + v * log2;
+                    s.copy_to_slice(&mut group_powers[at..]);
+                    t.copy_to_slice(&mut group_logs[at..]);
+                    if let Some(slope) = slope.as_deref_mut() {
+                        let value = x.cmp_gte(epsv).blendv(S::Vf32::zeroes(), v / x);
+                        value.copy_to_slice(&mut slope[at..]);
+                    }
+                }
+                for ch in whole..c {
+                    let x = row[ch];
+                    let log2 = x.max(eps).log2();
+                    let v = (log2 * p).exp2();
+                    group_powers[ch] += v;
+                    group_logs[ch] += v * log2;
+                    if let Some(slope) = slope.as_deref_mut() {
+                        slope[ch] = if x >= eps { v / x } else { 0.0 };
+                    }
+                }
+            }
+            for ch in 0..c {
+                powers[ch] += group_powers[ch] as f64;
+                log_sums[ch] += group_logs[ch] as f64 * std::f64::consts::LN_2;
             }
         }
-        powers
-            .iter_mut()
-            .zip(&group_powers)
-            .for_each(|(s, &g)| *s += g as f64);
-        log_sums
-            .iter_mut()
-            .zip(&group_logs)
-            .for_each(|(s, &g)| *s += g as f64);
+        (powers, log_sums)
     }
-    (powers, log_sums)
-}
+);
 
 /// Each cloud's GeM from its sums, [B, C], and the sums as [`CloudPoolOps::gem_for_backward`]
 /// gives them.
@@ -304,7 +296,7 @@ impl CloudPoolOps for Flex {
         let per_cloud: Vec<_> = clouds
             .rows
             .par_iter()
-            .map(|rows| cloud_sums((xs, c), rows, (p, eps), None))
+            .map(|rows| cloud_sums(xs, c, rows, p, eps, None))
             .collect();
         pooled(&clouds, c, p, &per_cloud).0
     }
@@ -332,7 +324,7 @@ impl CloudPoolOps for Flex {
             .rows
             .par_iter()
             .zip(cloud_slopes)
-            .map(|(rows, slopes)| cloud_sums((xs, c), rows, (p, eps), Some(slopes)))
+            .map(|(rows, slopes)| cloud_sums(xs, c, rows, p, eps, Some(slopes)))
             .collect();
         let (output, sums) = pooled(&clouds, c, p, &per_cloud);
         (output, sums, owned(slopes, Shape::new([m, c])))
@@ -499,5 +491,36 @@ impl<B: CloudPoolOps, C: CheckpointStrategy> CloudPoolOps for Autodiff<B, C> {
         _grad: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
         unreachable!("the backward of the fused GeM is not differentiated again")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The widest vectors this CPU has (chosen at run time) give the sums and slopes that
+    /// one value at a time does, including the channels past the last whole vector.
+    #[test]
+    fn every_vector_width_gives_the_scalar_sums() {
+        let (m, c) = (70, 37);
+        let xs: Vec<f32> = (0..m * c)
+            .map(|i| ((i * 7919) % 1000) as f32 / 400.0 - 0.5)
+            .collect();
+        let rows: Vec<usize> = (0..m).rev().step_by(2).collect();
+        for p in [3.0, 1.7] {
+            let (mut wide, mut narrow) = (vec![0.0; rows.len() * c], vec![0.0; rows.len() * c]);
+            let fast = cloud_sums(&xs, c, &rows, p, 1e-6, Some(&mut wide));
+            let scalar = cloud_sums_scalar(&xs, c, &rows, p, 1e-6, Some(&mut narrow));
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * (1.0 + b.abs());
+            for (a, b) in [(&fast.0, &scalar.0), (&fast.1, &scalar.1)] {
+                assert!(a.iter().zip(b).all(|(&a, &b)| close(a, b)), "p {p}");
+            }
+            let slopes = wide.iter().zip(&narrow);
+            assert!(
+                slopes.into_iter().all(|(&a, &b)| close(a as f64, b as f64)),
+                "p {p}"
+            );
+            assert!(narrow.contains(&0.0) && narrow.iter().any(|&s| s > 1.0));
+        }
     }
 }
