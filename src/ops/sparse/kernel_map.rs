@@ -231,17 +231,33 @@ const BUCKET_SHARE: f64 = 2.0 / 3.0;
 impl KernelMap {
     /// The map from `input` to `output` coordinates for a kernel of size `kernel` at the
     /// input's stride.
+    ///
+    /// A set's map to itself with a centred (odd) kernel is symmetric: offset −δ pairs the
+    /// rows that δ pairs, inputs and outputs swapped. Only the columns up to the centre are
+    /// merged; the others are those mirrored, already in order of their output keys (a
+    /// constant shift keeps keys in order).
     pub fn build(input: &CoordSet, output: &CoordSet, kernel: usize, device: &Device) -> KernelMap {
-        // Offsets are x-major: each run of `kernel` shares (x, y) and steps through z.
+        // Offsets are x-major: each run of `kernel` shares (x, y) and steps through z, and
+        // offset K − 1 − k of a centred kernel is offset k negated.
         let all = offsets(kernel, input.stride);
         let zs: Vec<i32> = all[..kernel].iter().map(|d| d[2]).collect();
-        let host = all
+        let symmetric = std::ptr::eq(input, output) && kernel % 2 == 1;
+        let columns = match symmetric {
+            true => kernel * kernel / 2 + 1,
+            false => kernel * kernel,
+        };
+        let mut host: Vec<_> = all[..columns * kernel]
             .par_chunks(kernel)
             .flat_map_iter(|column| {
                 let shift = key_shift([column[0][0], column[0][1], 0]);
                 merge_column(&input.sorted, &output.sorted, shift, &zs)
             })
             .collect();
+        for k in host.len()..all.len() {
+            let (i, o) = &host[all.len() - 1 - k];
+            let mirrored = (o.clone(), i.clone());
+            host.push(mirrored);
+        }
         KernelMap::from_pairs(kernel, input.len(), output.len(), host, device)
     }
 
@@ -444,6 +460,23 @@ mod tests {
                 assert_eq!(got.len(), i.len(), "offset {k}: a repeated pair");
                 assert_eq!(&got, want, "stride {stride}, kernel {kernel}, offset {k}");
             }
+        }
+    }
+
+    #[test]
+    fn a_sets_map_to_itself_mirrors_its_first_half_exactly() {
+        for (stride, kernel) in [(1, 3), (2, 3), (1, 5)] {
+            let input = coord_set(stride, 11 + kernel as u64);
+            // An equal set that is not the same one is merged column by column.
+            let copy = CoordSet::new(stride, input.coords.clone());
+            let device = burn::tensor::Device::flex();
+            let mirrored = KernelMap::build(&input, &input, kernel, &device);
+            let merged = KernelMap::build(&input, &copy, kernel, &device);
+            assert_eq!(
+                mirrored.pairs.offsets, merged.pairs.offsets,
+                "kernel {kernel}"
+            );
+            assert!(mirrored.pairs() > 1000);
         }
     }
 
