@@ -224,42 +224,47 @@ pub fn bench(
     let device = backend.device()?;
     let train_device = device.clone().autodiff();
     let points = entry.points;
+    // A batch of its own for every inference pass: passes over one batch share its voxel
+    // coordinates and kernel maps.
     let mut rng = stream(7, &[1]);
-    let batch_clouds: Vec<Vec<[f32; 3]>> = (0..batch).map(|_| scene(points, &mut rng)).collect();
-    let data: Vec<f32> = batch_clouds.iter().flatten().flatten().copied().collect();
-    let clouds =
-        |dev| Tensor::<3>::from_data(TensorData::new(data.clone(), [batch, points, 3]), dev);
+    let batches: Vec<Vec<Vec<[f32; 3]>>> = (0..iterations + 2)
+        .map(|_| (0..batch).map(|_| scene(points, &mut rng)).collect())
+        .collect();
+    let clouds = |k: usize, dev| {
+        let data: Vec<f32> = batches[k].iter().flatten().flatten().copied().collect();
+        Tensor::<3>::from_data(TensorData::new(data, [batch, points, 3]), dev)
+    };
 
     let model = init_backbone(entry, &train_device, 1);
     let voxels_per_cloud = match model.voxel() {
         Some(voxel) => {
-            let refs: Vec<&[[f32; 3]]> = batch_clouds.iter().map(Vec::as_slice).collect();
+            let refs: Vec<&[[f32; 3]]> = batches[0].iter().map(Vec::as_slice).collect();
             Some(quantize(&refs, voxel, &device)?.coords().len() as f64 / batch as f64)
         }
         None => None,
     };
     let eval_model = model.valid();
-    // The time of each of `n` inference passes.
-    let infer = |n: usize| -> Vec<f64> {
-        (0..n)
-            .map(|_| {
+    // The time of each inference pass over the batches `passes`.
+    let infer = |passes: std::ops::Range<usize>| -> Vec<f64> {
+        passes
+            .map(|k| {
                 let start = Instant::now();
                 profile::phase(profile::INFERENCE, || {
-                    let out = eval_model.forward(clouds(&device));
+                    let out = eval_model.forward(clouds(k, &device));
                     let _ = out.into_data();
                 });
                 start.elapsed().as_secs_f64()
             })
             .collect()
     };
-    infer(1);
+    infer(0..1);
     // One more pass alone lists every layer's products.
     profile::enable(true);
-    infer(1);
+    infer(1..2);
     let layers = profile::take().first_batch_products(profile::INFERENCE);
     // The timers stay on in the timed parts: the work per phase needs them, and they cost an
     // atomic load and a lock per operation, microseconds against batches of milliseconds.
-    let infer_s = infer(iterations);
+    let infer_s = infer(2..iterations + 2);
     let inference = profile::take();
     profile::enable(false);
 

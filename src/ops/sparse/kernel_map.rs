@@ -357,6 +357,16 @@ impl KernelMap {
         buckets
     }
 
+    /// The same pairs on `device` (their buckets built there when asked for).
+    pub fn on(&self, device: &Device) -> KernelMap {
+        KernelMap {
+            kernel: self.kernel,
+            pairs: self.pairs.clone(),
+            device: device.clone(),
+            buckets: OnceLock::new(),
+        }
+    }
+
     /// The same pairs with inputs and outputs swapped (for the transposed convolution).
     pub fn transposed(&self) -> KernelMap {
         let host = self

@@ -2,27 +2,59 @@
 //! feature row per coordinate. Coordinates live on the CPU; features are a Burn tensor on any
 //! device. Every tensor of one forward pass shares a [`Context`] that holds each stride's
 //! coordinate set and caches the kernel maps built between them, so a stride-2 convolution
-//! and the transposed convolution that undoes it share their map.
+//! and the transposed convolution that undoes it share their map. Coordinates and maps are a
+//! function of the clouds and the voxel size alone: passes over the same batch (a student,
+//! its momentum copy, a teacher), on any device, share them ([`voxelize_prompted`]).
 
 pub use super::coords::{key, key_shift, Coord, CoordSet, FxHashMap, KeyHasher, MAX_VOXEL};
 use super::kernel_map::{KernelMap, MapKind};
 use crate::error::{Error, Result};
 use crate::profile;
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-/// Coordinate sets and kernel maps of one forward pass.
+/// Which map: the input's stride, the kernel's size, and how the sets relate.
+type MapKey = (i32, usize, MapKind);
+
+/// A batch's coordinate sets and the kernel maps between them, built as passes ask for them
+/// and shared by every pass over the same batch.
+#[derive(Default)]
+struct Geometry {
+    levels: Mutex<HashMap<i32, Arc<CoordSet>>>,
+    maps: Mutex<HashMap<MapKey, Arc<KernelMap>>>,
+}
+
+impl Geometry {
+    fn new(finest: CoordSet) -> Geometry {
+        let geometry = Geometry::default();
+        geometry.levels.lock().unwrap().insert(1, Arc::new(finest));
+        geometry
+    }
+}
+
+/// Coordinate sets and kernel maps of one forward pass, on its device.
 pub struct Context {
     pub batch: usize,
     pub device: Device,
-    levels: Mutex<HashMap<i32, Arc<CoordSet>>>,
-    maps: Mutex<HashMap<(i32, usize, MapKind), Arc<KernelMap>>>,
+    geometry: Arc<Geometry>,
+    /// The geometry's maps on this pass's device.
+    maps: Mutex<HashMap<MapKey, Arc<KernelMap>>>,
 }
 
 impl Context {
+    fn new(geometry: Arc<Geometry>, batch: usize, device: Device) -> Context {
+        Context {
+            batch,
+            device,
+            geometry,
+            maps: Mutex::new(HashMap::new()),
+        }
+    }
+
     pub fn level(&self, stride: i32) -> Arc<CoordSet> {
-        let mut levels = self.levels.lock().unwrap();
+        let mut levels = self.geometry.levels.lock().unwrap();
         if let Some(l) = levels.get(&stride) {
             return l.clone();
         }
@@ -42,7 +74,19 @@ impl Context {
         if let Some(m) = self.maps.lock().unwrap().get(&k) {
             return m.clone();
         }
-        let map = Arc::new(match kind {
+        let shared = self.geometry.maps.lock().unwrap().get(&k).cloned();
+        let shared = shared.unwrap_or_else(|| {
+            let built = Arc::new(self.build(k));
+            self.geometry.maps.lock().unwrap().insert(k, built.clone());
+            built
+        });
+        let map = Arc::new(shared.on(&self.device));
+        self.maps.lock().unwrap().insert(k, map.clone());
+        map
+    }
+
+    fn build(&self, (stride, kernel, kind): MapKey) -> KernelMap {
+        match kind {
             MapKind::Same => {
                 let l = self.level(stride);
                 KernelMap::build(&l, &l, kernel, &self.device)
@@ -57,9 +101,12 @@ impl Context {
                 &self.device,
             ),
             MapKind::Up => self.map(stride / 2, kernel, MapKind::Down).transposed(),
-        });
-        self.maps.lock().unwrap().insert(k, map.clone());
-        map
+        }
+    }
+
+    /// Whether this pass shares its coordinates and maps with `other`'s.
+    pub fn shares_geometry_with(&self, other: &Context) -> bool {
+        Arc::ptr_eq(&self.geometry, &other.geometry)
     }
 }
 
@@ -142,19 +189,61 @@ fn voxel_coords(clouds: &[&[[f32; 3]]], voxel: f32) -> Result<(Vec<Coord>, Vec<u
 
 /// A sparse tensor at stride 1 from explicit coordinates and features [M, C].
 pub fn from_coords(coords: Vec<Coord>, batch: usize, features: Tensor<2>) -> SparseTensor {
+    let geometry = Arc::new(Geometry::new(CoordSet::new(1, coords)));
+    with_geometry(geometry, batch, features)
+}
+
+fn with_geometry(geometry: Arc<Geometry>, batch: usize, features: Tensor<2>) -> SparseTensor {
     let device = features.device();
-    let mut levels = HashMap::new();
-    levels.insert(1, Arc::new(CoordSet::new(1, coords)));
     SparseTensor {
         features,
         stride: 1,
-        context: Arc::new(Context {
-            batch,
-            device,
-            levels: Mutex::new(levels),
-            maps: Mutex::new(HashMap::new()),
-        }),
+        context: Arc::new(Context::new(geometry, batch, device)),
     }
+}
+
+/// The last batch [`voxelize_prompted`] quantised: its (clamped) points and voxel size, each
+/// voxel's first point, and its geometry. A student, its momentum copy and a teacher often
+/// voxelise the same batch one after another; comparing the points costs far less than the
+/// coordinate sets and kernel maps that the later passes then share.
+struct LastBatch {
+    voxel: f32,
+    batch: usize,
+    points: Vec<[f32; 3]>,
+    first: Vec<usize>,
+    geometry: Arc<Geometry>,
+}
+
+thread_local! {
+    /// Per thread: the passes over one batch run on the thread that trains.
+    static LAST_BATCH: RefCell<Option<LastBatch>> = const { RefCell::new(None) };
+}
+
+/// The geometry of `points` (`batch` clouds of equal size) at `voxel`, and each voxel's first
+/// point: the last batch's when these are its points, else made and kept as the last batch.
+fn batch_geometry(points: Vec<[f32; 3]>, batch: usize, voxel: f32) -> (Arc<Geometry>, Vec<usize>) {
+    LAST_BATCH.with_borrow_mut(|last| {
+        if let Some(l) = last.as_ref() {
+            if l.voxel == voxel && l.batch == batch && l.points == points {
+                return (l.geometry.clone(), l.first.clone());
+            }
+        }
+        // The last batch's maps go before this one's are built.
+        *last = None;
+        let n = points.len() / batch;
+        let per_cloud: Vec<&[[f32; 3]]> = (0..batch).map(|i| &points[i * n..(i + 1) * n]).collect();
+        let (coords, first) =
+            voxel_coords(&per_cloud, voxel).expect("clamped, non-empty clouds quantise");
+        let geometry = Arc::new(Geometry::new(CoordSet::new(1, coords)));
+        *last = Some(LastBatch {
+            voxel,
+            batch,
+            points,
+            first: first.clone(),
+            geometry: geometry.clone(),
+        });
+        (geometry, first)
+    })
 }
 
 /// Host-side quantisation of a batch of clouds [B, N, 3] into a sparse tensor on their device.
@@ -190,10 +279,8 @@ pub fn voxelize_prompted(clouds: Tensor<3>, voxel: f32, prompt: Option<Tensor<3>
             .chunks(3)
             .map(|p| [fix(p[0]), fix(p[1]), fix(p[2])])
             .collect();
-        let per_cloud: Vec<&[[f32; 3]]> = (0..b).map(|i| &points[i * n..(i + 1) * n]).collect();
-        let (coords, first) =
-            voxel_coords(&per_cloud, voxel).expect("clamped, non-empty clouds quantise");
-        let m = coords.len();
+        let (geometry, first) = batch_geometry(points, b, voxel);
+        let m = first.len();
         let ones = Tensor::from_data(TensorData::new(vec![1.0f32; m], [m, 1]), &device);
         let features = match prompt {
             None => ones,
@@ -203,13 +290,56 @@ pub fn voxelize_prompted(clouds: Tensor<3>, voxel: f32, prompt: Option<Tensor<3>
                 ones + p.reshape([b * n, 1]).select(0, index)
             }
         };
-        from_coords(coords, b, features)
+        with_geometry(geometry, b, features)
     })
 }
 
 #[cfg(test)]
-mod prompt_seam_tests {
+mod tests {
     use super::*;
+
+    /// Two clouds of 300 points in [−1, 1]³, a different batch for each `seed`.
+    fn clouds(seed: usize, device: &Device) -> Tensor<3> {
+        let values = (0..2 * 300 * 3)
+            .map(|i| (((i * 7919 + seed * 104_729) % 2000) as f32 / 1000.0) - 1.0)
+            .collect();
+        Tensor::from_data(TensorData::new(values, [2, 300, 3]), device)
+    }
+
+    #[test]
+    fn passes_over_one_batch_share_coordinates_and_maps_on_any_device() {
+        let (plain, training) = (Device::flex(), Device::flex().autodiff());
+        let a = voxelize(clouds(1, &plain), 0.1);
+        let map = a.context.map(1, 3, MapKind::Same);
+        let b = voxelize(clouds(1, &training), 0.1);
+        assert!(b.context.shares_geometry_with(&a.context));
+        let shared = b.context.map(1, 3, MapKind::Same);
+        assert!(Arc::ptr_eq(&map.pairs, &shared.pairs));
+        assert!(b.features.device().is_autodiff() && !a.features.device().is_autodiff());
+        // Another batch, even at the same voxel size, has its own; so has the same batch at
+        // another voxel size.
+        let c = voxelize(clouds(2, &plain), 0.1);
+        assert!(!c.context.shares_geometry_with(&a.context));
+        let d = voxelize(clouds(2, &plain), 0.2);
+        assert!(!d.context.shares_geometry_with(&c.context));
+        // Shared or not, the coordinates are the batch's.
+        let fresh = quantize(
+            &[
+                &points_of(clouds(1, &plain))[..300],
+                &points_of(clouds(1, &plain))[300..],
+            ],
+            0.1,
+            &plain,
+        )
+        .unwrap();
+        assert_eq!(b.coords().coords, fresh.coords().coords);
+        assert!(!fresh.context.shares_geometry_with(&a.context));
+    }
+
+    fn points_of(clouds: Tensor<3>) -> Vec<[f32; 3]> {
+        let flat: Vec<f32> = clouds.into_data().try_to_vec::<f32>().unwrap();
+        flat.chunks(3).map(|p| [p[0], p[1], p[2]]).collect()
+    }
 
     #[test]
     fn a_voxel_takes_one_plus_the_prompt_of_its_first_point() {
