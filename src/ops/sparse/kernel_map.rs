@@ -253,11 +253,12 @@ impl KernelMap {
                 merge_column(&input.sorted, &output.sorted, shift, &zs)
             })
             .collect();
-        for k in host.len()..all.len() {
-            let (i, o) = &host[all.len() - 1 - k];
-            let mirrored = (o.clone(), i.clone());
-            host.push(mirrored);
-        }
+        let mirrored: Vec<_> = host[..all.len() - host.len()]
+            .iter()
+            .rev()
+            .map(|(i, o)| (o.clone(), i.clone()))
+            .collect();
+        host.extend(mirrored);
         KernelMap::from_pairs(kernel, input.len(), output.len(), host, device)
     }
 
@@ -294,11 +295,16 @@ impl KernelMap {
         host: Vec<(Vec<i64>, Vec<i64>)>,
         device: &Device,
     ) -> KernelMap {
+        KernelMap::new(kernel, Arc::new(Pairs::new(in_len, out_len, host)), device)
+    }
+
+    /// A map of `kernel` over `pairs` on `device` (its buckets built there when asked for).
+    pub fn new(kernel: usize, pairs: Arc<Pairs>, device: &Device) -> KernelMap {
         KernelMap {
             kernel,
+            pairs,
             device: device.clone(),
             buckets: OnceLock::new(),
-            pairs: Arc::new(Pairs::new(in_len, out_len, host)),
         }
     }
 
@@ -355,16 +361,6 @@ impl KernelMap {
             rest = tail;
         }
         buckets
-    }
-
-    /// The same pairs on `device` (their buckets built there when asked for).
-    pub fn on(&self, device: &Device) -> KernelMap {
-        KernelMap {
-            kernel: self.kernel,
-            pairs: self.pairs.clone(),
-            device: device.clone(),
-            buckets: OnceLock::new(),
-        }
     }
 
     /// The same pairs with inputs and outputs swapped (for the transposed convolution).

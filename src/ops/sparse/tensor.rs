@@ -7,7 +7,7 @@
 //! its momentum copy, a teacher), on any device, share them ([`voxelize_prompted`]).
 
 pub use super::coords::{key, key_shift, Coord, CoordSet, FxHashMap, KeyHasher, MAX_VOXEL};
-use super::kernel_map::{KernelMap, MapKind};
+use super::kernel_map::{KernelMap, MapKind, Pairs};
 use crate::error::{Error, Result};
 use crate::profile;
 use burn::tensor::{Device, Int, Tensor, TensorData};
@@ -18,12 +18,12 @@ use std::sync::{Arc, Mutex};
 /// Which map: the input's stride, the kernel's size, and how the sets relate.
 type MapKey = (i32, usize, MapKind);
 
-/// A batch's coordinate sets and the kernel maps between them, built as passes ask for them
-/// and shared by every pass over the same batch.
+/// A batch's coordinate sets and the pairs of the kernel maps between them, built as passes
+/// ask for them and shared by every pass over the same batch, on any device.
 #[derive(Default)]
 struct Geometry {
     levels: Mutex<HashMap<i32, Arc<CoordSet>>>,
-    maps: Mutex<HashMap<MapKey, Arc<KernelMap>>>,
+    pairs: Mutex<HashMap<MapKey, Arc<Pairs>>>,
 }
 
 impl Geometry {
@@ -39,7 +39,7 @@ pub struct Context {
     pub batch: usize,
     pub device: Device,
     geometry: Arc<Geometry>,
-    /// The geometry's maps on this pass's device.
+    /// The geometry's pairs as maps on this pass's device.
     maps: Mutex<HashMap<MapKey, Arc<KernelMap>>>,
 }
 
@@ -74,13 +74,13 @@ impl Context {
         if let Some(m) = self.maps.lock().unwrap().get(&k) {
             return m.clone();
         }
-        let shared = self.geometry.maps.lock().unwrap().get(&k).cloned();
-        let shared = shared.unwrap_or_else(|| {
-            let built = Arc::new(self.build(k));
-            self.geometry.maps.lock().unwrap().insert(k, built.clone());
+        let shared = self.geometry.pairs.lock().unwrap().get(&k).cloned();
+        let pairs = shared.unwrap_or_else(|| {
+            let built = self.build(k).pairs;
+            self.geometry.pairs.lock().unwrap().insert(k, built.clone());
             built
         });
-        let map = Arc::new(shared.on(&self.device));
+        let map = Arc::new(KernelMap::new(kernel, pairs, &self.device));
         self.maps.lock().unwrap().insert(k, map.clone());
         map
     }
