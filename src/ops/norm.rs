@@ -910,6 +910,10 @@ mod tests {
         // Several tasks per pass, and rows that do not fill the vector lanes.
         agree([3, 7, 2001], true);
         agree([5003, 3], true);
+        // [M, C] rows wider than a vector and not a whole number of vectors.
+        agree([300, 37], true);
+        agree([300, 37], false);
+        agree([1000, 64], true);
     }
 
     #[test]

@@ -91,14 +91,59 @@ impl SharedRows {
     }
 }
 
+/// Rows ahead of the copy whose cache lines [`gather`] asks for: a row's address is known
+/// long before the copy needs it, where the hardware prefetcher cannot guess an indirect one.
+const GATHER_AHEAD: usize = 8;
+
 /// Gathers `rows` of `src` ([_, width], row-major) into `buffer`.
 fn gather(src: &[f32], width: usize, rows: &[i64], buffer: &mut Vec<f32>) {
     buffer.clear();
     buffer.reserve(rows.len() * width);
-    for &r in rows {
+    for (j, &r) in rows.iter().enumerate() {
+        if let Some(&ahead) = rows.get(j + GATHER_AHEAD) {
+            prefetch_row(
+                src.as_ptr().wrapping_add(ahead as usize * width),
+                width,
+                Level::L1,
+            );
+        }
         let start = r as usize * width;
         buffer.extend_from_slice(&src[start..start + width]);
     }
+}
+
+/// The cache a [`prefetch_row`] fills.
+#[derive(Clone, Copy)]
+enum Level {
+    L1,
+    L2,
+}
+
+/// Asks the CPU to bring the `width` values from `row` on into the cache `level`: a hint
+/// that reads and changes no value, faults on no address, and does nothing off x86-64.
+#[inline(always)]
+fn prefetch_row(row: *const f32, width: usize, level: Level) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0, _MM_HINT_T1};
+        /// f32 values per 64-byte cache line.
+        const LINE: usize = 16;
+        // Every line the row touches: one per LINE values, and the line of its last value,
+        // which an unaligned row reaches past the last step.
+        let lines = (0..width).step_by(LINE).chain(width.checked_sub(1));
+        for at in lines {
+            let address = row.wrapping_add(at).cast::<i8>();
+            // SAFETY: a prefetch dereferences nothing.
+            unsafe {
+                match level {
+                    Level::L1 => _mm_prefetch::<_MM_HINT_T0>(address),
+                    Level::L2 => _mm_prefetch::<_MM_HINT_T1>(address),
+                }
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (row, width, level);
 }
 
 /// dst[to[j]] += src[from[j]] · matrix for every j, `matrix`: [src width, dst width], in
@@ -116,6 +161,15 @@ unsafe fn add_products(
 ) {
     for (from, to) in from.chunks(BLOCK).zip(to.chunks(BLOCK)) {
         gather(src, src_width, from, gathered);
+        // The destination rows arrive in the L2 cache while the product runs (scattered
+        // rows, each a cache miss when the adds below first touch it).
+        for &r in to {
+            prefetch_row(
+                dst.0.wrapping_add(r as usize * dst_width),
+                dst_width,
+                Level::L2,
+            );
+        }
         products.resize(from.len() * dst_width, 0.0);
         let a = Matrix::row_major(gathered, src_width);
         gemm(
