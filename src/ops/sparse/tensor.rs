@@ -323,15 +323,8 @@ mod tests {
         let d = voxelize(clouds(2, &plain), 0.2);
         assert!(!d.context.shares_geometry_with(&c.context));
         // Shared or not, the coordinates are the batch's.
-        let fresh = quantize(
-            &[
-                &points_of(clouds(1, &plain))[..300],
-                &points_of(clouds(1, &plain))[300..],
-            ],
-            0.1,
-            &plain,
-        )
-        .unwrap();
+        let points = points_of(clouds(1, &plain));
+        let fresh = quantize(&[&points[..300], &points[300..]], 0.1, &plain).unwrap();
         assert_eq!(b.coords().coords, fresh.coords().coords);
         assert!(!fresh.context.shares_geometry_with(&a.context));
     }
