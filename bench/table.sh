@@ -43,8 +43,8 @@ load = lambda name: json.load(open(f"{out}/{name}.json"))
 rates = []
 print("| backbone | batch × points | step | inference (clouds/s) | training (clouds/s) "
       "| forward (M multiply-adds per cloud) | inference / training step, share of the matmul rate "
-      "| peak memory |")
-print("|---|---|---|---|---|---|---|---|")
+      "| peak memory | matmul rate beside it |")
+print("|---|---|---|---|---|---|---|---|---|")
 for backbone, method in rows:
     d = load(f"{backbone}-flex" + ("" if method == "fine-tuning" else f"-{method}"))
     work = {w["phase"]: w for w in d["work"]}
@@ -54,7 +54,8 @@ for backbone, method in rows:
     rates.append(d["matmul_gflops"])
     print(f"| {backbone} | {d['batch']} × {d['points']} | {method} | {infer} "
           f"| {d['train_median_clouds_per_s']:.1f} | {work['inference']['mmacs_per_cloud']:.1f} "
-          f"| {share} / {100 * work['training step']['of_matmul']:.0f} % | {d['peak_rss_mb']:.0f} MB |")
+          f"| {share} / {100 * work['training step']['of_matmul']:.0f} % | {d['peak_rss_mb']:.0f} MB "
+          f"| {d['matmul_gflops']:.0f} GFLOP/s |")
 print(f"\nmatmul rate beside the rows: {min(rates):.0f}–{max(rates):.0f} GFLOP/s ({d['machine']})")
 for backbone in ["pointnetvlad-small", "minkloc3d-small"]:
     fused, unfused = load(f"{backbone}-flex"), load(f"{backbone}-flex-unfused")
