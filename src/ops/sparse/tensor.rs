@@ -11,6 +11,7 @@ use super::kernel_map::{KernelMap, MapKind, Pairs};
 use crate::error::{Error, Result};
 use crate::profile;
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use rayon::prelude::*;
 use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -149,40 +150,58 @@ pub fn quantize(clouds: &[&[[f32; 3]]], voxel: f32, device: &Device) -> Result<S
 }
 
 /// The occupied voxels' coordinates and, for each, the index of its first point in the batch
-/// (clouds concatenated).
+/// (clouds concatenated), the clouds quantised side by side.
 fn voxel_coords(clouds: &[&[[f32; 3]]], voxel: f32) -> Result<(Vec<Coord>, Vec<usize>)> {
     if voxel.is_nan() || voxel <= 0.0 || voxel.is_infinite() {
         return Err(Error::Invalid(format!(
             "voxel size {voxel} must be positive"
         )));
     }
-    let mut coords = vec![];
-    let mut first = vec![];
-    let mut offset = 0;
-    for (b, cloud) in clouds.iter().enumerate() {
-        if cloud.is_empty() {
-            return Err(Error::Invalid(format!("cloud {b} of the batch is empty")));
-        }
-        let mut seen = FxHashMap::default();
-        for (i, p) in cloud.iter().enumerate() {
-            let mut c = [b as i32, 0, 0, 0];
-            for a in 0..3 {
-                let q = (p[a] / voxel).floor();
-                if q.is_nan() || q.abs() > MAX_VOXEL as f32 {
-                    return Err(Error::Invalid(format!(
-                        "cloud {b}: point {p:?} lies outside the quantisation range ±{} (voxel {voxel}); \
-                         clouds must be normalised",
-                        MAX_VOXEL as f32 * voxel
-                    )));
-                }
-                c[a + 1] = q as i32;
+    let starts: Vec<usize> = clouds
+        .iter()
+        .scan(0, |start, cloud| {
+            Some(std::mem::replace(start, *start + cloud.len()))
+        })
+        .collect();
+    let per_cloud: Vec<_> = (0..clouds.len())
+        .into_par_iter()
+        .map(|b| cloud_voxels(b, clouds[b], starts[b], voxel))
+        .collect();
+    // The first bad cloud is the one named.
+    let per_cloud = per_cloud.into_iter().collect::<Result<Vec<_>>>()?;
+    let (coords, first): (Vec<_>, Vec<_>) = per_cloud.into_iter().unzip();
+    Ok((coords.concat(), first.concat()))
+}
+
+/// Cloud `b`'s voxels and their first points, counted from `offset`.
+fn cloud_voxels(
+    b: usize,
+    cloud: &[[f32; 3]],
+    offset: usize,
+    voxel: f32,
+) -> Result<(Vec<Coord>, Vec<usize>)> {
+    if cloud.is_empty() {
+        return Err(Error::Invalid(format!("cloud {b} of the batch is empty")));
+    }
+    let mut seen = FxHashMap::with_capacity_and_hasher(cloud.len(), Default::default());
+    let (mut coords, mut first) = (vec![], vec![]);
+    for (i, p) in cloud.iter().enumerate() {
+        let mut c = [b as i32, 0, 0, 0];
+        for a in 0..3 {
+            let q = (p[a] / voxel).floor();
+            if q.is_nan() || q.abs() > MAX_VOXEL as f32 {
+                return Err(Error::Invalid(format!(
+                    "cloud {b}: point {p:?} lies outside the quantisation range ±{} (voxel {voxel}); \
+                     clouds must be normalised",
+                    MAX_VOXEL as f32 * voxel
+                )));
             }
-            seen.entry(key(c)).or_insert_with(|| {
-                coords.push(c);
-                first.push(offset + i);
-            });
+            c[a + 1] = q as i32;
         }
-        offset += cloud.len();
+        seen.entry(key(c)).or_insert_with(|| {
+            coords.push(c);
+            first.push(offset + i);
+        });
     }
     Ok((coords, first))
 }
