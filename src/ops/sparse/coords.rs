@@ -127,10 +127,14 @@ impl CoordSet {
 }
 
 /// The rows of each cloud, if every cloud's rows are contiguous and clouds ascend: then no
-/// cell of a coarser level and no stretch of the key order spans two runs. None otherwise.
+/// cell of a coarser level and no stretch of the key order spans two runs. None otherwise,
+/// and for cloud indices outside the key's 16 bits, whose keys do not order as they do.
 fn cloud_runs(coords: &[Coord]) -> Option<Vec<Range<usize>>> {
     let mut runs: Vec<Range<usize>> = vec![];
     for (row, c) in coords.iter().enumerate() {
+        if !(0..1 << 16).contains(&c[0]) {
+            return None;
+        }
         match runs.last_mut() {
             Some(run) if coords[run.start][0] == c[0] => run.end = row + 1,
             Some(run) if coords[run.start][0] > c[0] => return None,
@@ -229,9 +233,10 @@ mod tests {
     }
 
     /// Distinct voxels of up to four clouds, negative coordinates included; `grouped` orders
-    /// them by cloud, as quantisation does, else clouds interleave.
+    /// them by cloud, as quantisation does, else clouds interleave, numbered from −1.
     fn voxels(grouped: bool) -> impl Strategy<Value = Vec<Coord>> {
-        prop::collection::vec((0..4i32, -40..40i32, -40..40i32, -9..9i32), 0..600).prop_map(
+        let first = if grouped { 0 } else { -1 };
+        prop::collection::vec((first..4i32, -40..40i32, -40..40i32, -9..9i32), 0..600).prop_map(
             move |v| {
                 let mut seen = HashSet::new();
                 let mut coords: Vec<Coord> = v
@@ -279,6 +284,8 @@ mod tests {
         );
         assert_eq!(cloud_runs(&[[1, 0, 0, 0], [0, 0, 0, 0]]), None);
         assert_eq!(cloud_runs(&[]), Some(vec![]));
+        assert_eq!(cloud_runs(&[[-1, 0, 0, 0], [0, 0, 0, 0]]), None);
+        assert_eq!(cloud_runs(&[[0, 0, 0, 0], [1 << 16, 0, 0, 0]]), None);
         // Out of order, the set and its downsampling are still the definitions'.
         let set = CoordSet::new(
             2,
