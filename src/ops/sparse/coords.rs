@@ -103,10 +103,11 @@ impl CoordSet {
             .into_par_iter()
             .map(|rows| downsample_rows(&self.coords[rows], s))
             .collect();
+        let cells = parts.iter().map(|p| p.coords.len()).sum();
         let mut set = CoordSet {
             stride: s,
-            coords: Vec::with_capacity(parts.iter().map(|p| p.coords.len()).sum()),
-            sorted: Vec::with_capacity(parts.iter().map(|p| p.coords.len()).sum()),
+            coords: Vec::with_capacity(cells),
+            sorted: Vec::with_capacity(cells),
             cell_of_finer: Vec::with_capacity(self.len()),
         };
         for part in parts {
