@@ -121,7 +121,7 @@ impl CoordSet {
         set
     }
 
-    /// Row ranges of each cloud, if rows are grouped by batch (as quantisation writes them).
+    /// Each row's cloud (rows need not be grouped by cloud).
     pub fn batch_of_rows(&self) -> Vec<usize> {
         self.coords.iter().map(|c| c[0] as usize).collect()
     }
