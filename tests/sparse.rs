@@ -11,7 +11,7 @@ use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use ccl::backend::BackendKind;
 use ccl::model::Network;
-use ccl::model::{backbone, checkpoint};
+use ccl::model::{backbone, checkpoint, Backbone, DESCRIPTOR_DIM};
 use ccl::ops::sparse::kernel_map::offsets;
 use ccl::ops::sparse::{
     from_coords, quantize, sparse_conv, sparse_conv_transpose, Coord, Gem, SparseTensor,
@@ -419,6 +419,7 @@ fn sparse_backbones_have_their_published_sizes() {
         ("minkloc3d-small", 1.06e6, 1_056_801),
         ("logg3d", 8.8e6, 8_792_166),
         ("logg3d-small", 8.8e6, 8_792_166),
+        ("logg3d-small-l2", 8.8e6, 8_792_166),
     ] {
         let entry = backbone(name).unwrap();
         let n = (entry.build)(&flex()).num_params();
@@ -427,6 +428,31 @@ fn sparse_backbones_have_their_published_sizes() {
             (n as f64 - published).abs() / published < 0.02,
             "{name}: {n} parameters"
         );
+    }
+}
+
+#[test]
+fn logg3d_small_l2_is_logg3d_small_scaled_to_unit_descriptors() {
+    let device = flex();
+    let Backbone::LoGG3d(mut net) = (backbone("logg3d-small-l2").unwrap().build)(&device) else {
+        panic!("logg3d-small-l2 is a LoGG3D-Net");
+    };
+    let clouds = lattice_clouds(net.voxel);
+    let x = || Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device);
+    let unit = values(net.forward(x()));
+    net.unit_descriptor = false;
+    let plain = values(net.forward(x()));
+    for (u, p) in unit
+        .chunks(DESCRIPTOR_DIM)
+        .zip(plain.chunks(DESCRIPTOR_DIM))
+    {
+        let norm = p.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!(
+            norm > 1e-3 && (norm - 1.0).abs() > 1e-3,
+            "plain norm {norm}"
+        );
+        let scaled: Vec<f32> = p.iter().map(|v| v / norm).collect();
+        assert!(common::max_abs_diff(u, &scaled) < 1e-5);
     }
 }
 

@@ -6,9 +6,13 @@
 //!
 //! stem (two 3³ convs) → four down stages [2³ stride-2 conv → two residual blocks] →
 //! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
+//!
+//! `logg3d-small-l2` scales the descriptor to unit length, as published LoGG3D-Net scales its
+//! second-order-pooled one: without it a triplet loss can shrink every descriptor at once.
 
 use super::{BackboneEntry, Network};
 use super::basic_block::{norm, ResidualBlock};
+use super::netvlad::l2_normalize;
 use crate::ops::sparse::{
     linear_rows, max_per_cloud, voxelize_prompted, SparseConv3d, SparseConvTranspose3d,
     SparseTensor,
@@ -73,6 +77,8 @@ pub struct LoGG3d {
     head: Linear,
     /// Voxel size in normalised units.
     pub voxel: f32,
+    /// Whether the descriptor is scaled to unit L2 norm.
+    pub unit_descriptor: bool,
 }
 
 /// Widths of a LoGG3D-Net.
@@ -83,6 +89,7 @@ pub struct LoGG3dConfig {
     pub input: usize,
     pub features: usize,
     pub voxel: f32,
+    pub unit_descriptor: bool,
 }
 
 impl LoGG3dConfig {
@@ -93,6 +100,7 @@ impl LoGG3dConfig {
             input: 1,
             features: 256,
             voxel: 0.01,
+            unit_descriptor: false,
         }
     }
 
@@ -136,6 +144,7 @@ impl LoGG3dConfig {
             up,
             head: LinearConfig::new(c[8], self.features).init(device),
             voxel: self.voxel,
+            unit_descriptor: self.unit_descriptor,
         }
     }
 }
@@ -153,6 +162,18 @@ pub const CONFIGS: &[BackboneEntry] = &[
         description: "demo-size LoGG3D-Net: 1024 points in voxels of 0.02, the same network",
         points: 1024,
         build: |d| LoGG3dConfig::demo().init(d).into(),
+    },
+    BackboneEntry {
+        name: "logg3d-small-l2",
+        description: "logg3d-small with its descriptor scaled to unit length, as published LoGG3D-Net scales its own",
+        points: 1024,
+        build: |d| {
+            let config = LoGG3dConfig {
+                unit_descriptor: true,
+                ..LoGG3dConfig::demo()
+            };
+            config.init(d).into()
+        },
     },
 ];
 
@@ -174,7 +195,11 @@ impl Network for LoGG3d {
             x = stage.run(joined);
         }
         let per_point = x.map_features(|f| linear_rows(&self.head, f)); // [M, 256]
-        max_per_cloud(&per_point) // [B, 256]
+        let descriptor = max_per_cloud(&per_point); // [B, 256]
+        match self.unit_descriptor {
+            true => l2_normalize(descriptor, 1),
+            false => descriptor,
+        }
     }
 
     fn prompt_width(&self) -> Option<usize> {

@@ -11,7 +11,8 @@ use burn::nn::{BatchNorm, BatchNormConfig, Initializer};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
-fn l2_normalize<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
+/// `x` scaled to unit L2 norm along `dim` (rows of zeros stay zero).
+pub(super) fn l2_normalize<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
     let norm = x
         .clone()
         .powi_scalar(2)
