@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use ccl::backend::BackendKind;
 use ccl::data::tuples::Tuples;
 use ccl::learn::config::{Diagonal, Negatives, TrainingConfig};
-use ccl::learn::contrastive::{info_nce, l2_normalize};
+use ccl::learn::contrastive::info_nce;
 use ccl::learn::dataset::TrainingSet;
 use ccl::learn::distill::{distribution_kd, structure_aware_kd};
 use ccl::learn::learner::{init_backbone, ContinualLearner};
@@ -166,13 +166,6 @@ fn kd_losses_vanish_when_student_equals_teacher_and_have_gradients() {
         .try_into_vec()
         .unwrap();
     assert!(g.iter().all(|v| v.is_finite()) && g.iter().any(|v| *v != 0.0));
-}
-
-#[test]
-fn l2_normalize_gives_unit_rows() {
-    let t = tensor2(&[vec![3.0, 4.0], vec![0.0, 0.0]], &flex());
-    let v: Vec<f32> = l2_normalize(t).into_data().try_into_vec().unwrap();
-    assert_eq!(v, vec![0.6, 0.8, 0.0, 0.0]);
 }
 
 /// Every float tensor of a module, by id.

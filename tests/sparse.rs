@@ -10,6 +10,7 @@ use burn::tensor::module::{conv3d, conv_transpose3d};
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use ccl::backend::BackendKind;
+use ccl::model::logg3d::Pooling;
 use ccl::model::Network;
 use ccl::model::{backbone, checkpoint, Backbone, DESCRIPTOR_DIM};
 use ccl::ops::sparse::kernel_map::offsets;
@@ -420,6 +421,7 @@ fn sparse_backbones_have_their_published_sizes() {
         ("logg3d", 8.8e6, 8_792_166),
         ("logg3d-small", 8.8e6, 8_792_166),
         ("logg3d-small-l2", 8.8e6, 8_792_166),
+        ("logg3d-small-sop", 8.8e6, 8_792_166 - (61 + 1) * (256 - 16)),
     ] {
         let entry = backbone(name).unwrap();
         let n = (entry.build)(&flex()).num_params();
@@ -440,7 +442,7 @@ fn logg3d_small_l2_is_logg3d_small_scaled_to_unit_descriptors() {
     let clouds = lattice_clouds(net.voxel);
     let x = || Tensor::<3>::from_data(TensorData::new(clouds.clone(), [2, 512, 3]), &device);
     let unit = values(net.forward(x()));
-    net.unit_descriptor = false;
+    net.pooling = Pooling::Max;
     let plain = values(net.forward(x()));
     for (u, p) in unit
         .chunks(DESCRIPTOR_DIM)

@@ -7,12 +7,6 @@
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Bool, Tensor};
 
-/// Rows scaled to unit L2 norm (zero rows stay zero).
-pub fn l2_normalize(x: Tensor<2>) -> Tensor<2> {
-    let norm = x.clone().powi_scalar(2).sum_dim(1).clamp_min(1e-24).sqrt(); // [B, 1]
-    x / norm
-}
-
 /// Mean over queries of −log( e^{q·k⁺/τ} / (e^{q·k⁺/τ} + Σ_{n drawn} e^{q·n/τ}) ).
 ///
 /// `q`, `k_pos`: [B, D] unit rows; `pool`: [P, D] unit rows (constants); `drawn`: [B, P], true

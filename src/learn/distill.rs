@@ -3,7 +3,7 @@
 //! teacher gives the same clouds; the teacher's side enters as constants.
 
 use super::config::Diagonal;
-use super::contrastive::l2_normalize;
+use crate::ops::l2_normalize::l2_normalize;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Bool, Device, Int, Tensor};
 
@@ -37,8 +37,8 @@ pub fn distribution_kd(
     diagonal: Diagonal,
 ) -> Tensor<1> {
     let n = z_student.dims()[0];
-    let log_s = similarity_log_p(l2_normalize(z_student), temperature, diagonal);
-    let log_t = similarity_log_p(l2_normalize(z_teacher), temperature, diagonal);
+    let log_s = similarity_log_p(l2_normalize(z_student, 1), temperature, diagonal);
+    let log_t = similarity_log_p(l2_normalize(z_teacher, 1), temperature, diagonal);
     // An excluded diagonal has p_t = 0 exactly (its log is finite), so it adds nothing.
     let kl = log_t.clone().exp() * (log_t - log_s); // [n, n]
     kl.sum().reshape([1]) / n as f32

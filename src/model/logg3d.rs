@@ -7,12 +7,13 @@
 //! stem (two 3³ convs) → four down stages [2³ stride-2 conv → two residual blocks] →
 //! four up stages [2³ transposed conv → concat skip → two residual blocks] → Linear → max.
 //!
-//! `logg3d-small-l2` scales the descriptor to unit length, as published LoGG3D-Net scales its
-//! second-order-pooled one: without it a triplet loss can shrink every descriptor at once.
+//! Two variants pool as published LoGG3D-Net does, in part or whole: `logg3d-small-l2` scales
+//! the max-pooled descriptor to unit length (without it a triplet loss can shrink every
+//! descriptor at once), `logg3d-small-sop` uses the published head and second-order pooling.
 
 use super::{BackboneEntry, Network};
 use super::basic_block::{norm, ResidualBlock};
-use super::netvlad::l2_normalize;
+use crate::ops::l2_normalize::l2_normalize;
 use crate::ops::sparse::{
     linear_rows, max_per_cloud, voxelize_prompted, SparseConv3d, SparseConvTranspose3d,
     SparseTensor,
@@ -77,8 +78,20 @@ pub struct LoGG3d {
     head: Linear,
     /// Voxel size in normalised units.
     pub voxel: f32,
-    /// Whether the descriptor is scaled to unit L2 norm.
-    pub unit_descriptor: bool,
+    #[module(skip)]
+    pub pooling: Pooling,
+}
+
+/// How the per-point features become one descriptor per cloud.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pooling {
+    /// Each feature's maximum over the cloud's points (CCL's configuration).
+    Max,
+    /// The maximum, scaled to unit L2 norm.
+    UnitMax,
+    /// Second-order max pooling, as published LoGG3D-Net pools its 16 features per point
+    /// into 256: see [`second_order_max`].
+    SecondOrder,
 }
 
 /// Widths of a LoGG3D-Net.
@@ -87,9 +100,10 @@ pub struct LoGG3dConfig {
     /// Stem, four down stages, four up stages.
     pub channels: [usize; 9],
     pub input: usize,
+    /// The per-point head's width.
     pub features: usize,
     pub voxel: f32,
-    pub unit_descriptor: bool,
+    pub pooling: Pooling,
 }
 
 impl LoGG3dConfig {
@@ -100,7 +114,7 @@ impl LoGG3dConfig {
             input: 1,
             features: 256,
             voxel: 0.01,
-            unit_descriptor: false,
+            pooling: Pooling::Max,
         }
     }
 
@@ -144,7 +158,7 @@ impl LoGG3dConfig {
             up,
             head: LinearConfig::new(c[8], self.features).init(device),
             voxel: self.voxel,
-            unit_descriptor: self.unit_descriptor,
+            pooling: self.pooling,
         }
     }
 }
@@ -169,13 +183,42 @@ pub const CONFIGS: &[BackboneEntry] = &[
         points: 1024,
         build: |d| {
             let config = LoGG3dConfig {
-                unit_descriptor: true,
+                pooling: Pooling::UnitMax,
+                ..LoGG3dConfig::demo()
+            };
+            config.init(d).into()
+        },
+    },
+    BackboneEntry {
+        name: "logg3d-small-sop",
+        description: "logg3d-small with published LoGG3D-Net's head: 16 features per point, second-order max pooling to 256, unit length",
+        points: 1024,
+        build: |d| {
+            let config = LoGG3dConfig {
+                features: 16,
+                pooling: Pooling::SecondOrder,
                 ..LoGG3dConfig::demo()
             };
             config.init(d).into()
         },
     },
 ];
+
+/// Second-order max pooling (published LoGG3D-Net's `SOP`): per cloud, each entry of the
+/// outer products f fᵀ of its points' features, maximised over the points, power-normalised
+/// and scaled to unit length. [B, C²] from C features per point. The power normalisation is
+/// the element-wise signed square root, where the published network takes the matrix square
+/// root through an SVD, which Burn does not provide.
+pub fn second_order_max(x: SparseTensor) -> Tensor<2> {
+    let outer = x.map_features(|f| {
+        let [m, c] = f.dims();
+        (f.clone().unsqueeze_dim::<3>(2) * f.unsqueeze_dim::<3>(1)).reshape([m, c * c])
+    });
+    let pooled = max_per_cloud(&outer);
+    // ε keeps the root's derivative finite where an entry is zero; sign(0) = 0 keeps it out.
+    let root = pooled.clone().abs().add_scalar(1e-12).sqrt() * pooled.sign();
+    l2_normalize(root, 1)
+}
 
 impl Network for LoGG3d {
     /// The input seam: as MinkLoc3D's, a prompt [B, N, 1] enters each voxel's feature.
@@ -194,11 +237,11 @@ impl Network for LoGG3d {
             let joined = up.map_features(|f| Tensor::cat(vec![f, skip.features.clone()], 1));
             x = stage.run(joined);
         }
-        let per_point = x.map_features(|f| linear_rows(&self.head, f)); // [M, 256]
-        let descriptor = max_per_cloud(&per_point); // [B, 256]
-        match self.unit_descriptor {
-            true => l2_normalize(descriptor, 1),
-            false => descriptor,
+        let per_point = x.map_features(|f| linear_rows(&self.head, f)); // [M, features]
+        match self.pooling {
+            Pooling::Max => max_per_cloud(&per_point), // [B, 256]
+            Pooling::UnitMax => l2_normalize(max_per_cloud(&per_point), 1),
+            Pooling::SecondOrder => second_order_max(per_point), // [B, 16²]
         }
     }
 
@@ -208,5 +251,34 @@ impl Network for LoGG3d {
 
     fn voxel(&self) -> Option<f32> {
         Some(self.voxel)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::sparse::from_coords;
+    use burn::tensor::TensorData;
+
+    #[test]
+    fn second_order_max_pooling_by_hand() {
+        // Cloud 0: features (1, 2) and (−3, 1), outer products (1, 2, 2, 4) and (9, −3, −3, 1),
+        // maximum (9, 2, 2, 4), signed roots (3, √2, √2, 2), norm √17. Cloud 1: (0, −2) gives
+        // (0, 0, 0, 4), then (0, 0, 0, 1), with finite gradients at its zeros.
+        let device = Device::flex().autodiff();
+        let data = TensorData::new(vec![1.0f32, 2.0, 0.0, -2.0, -3.0, 1.0], [3, 2]);
+        let f = Tensor::<2>::from_data(data, &device).require_grad();
+        let x = from_coords(vec![[0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0]], 2, f.clone());
+        let y = second_order_max(x);
+        let got: Vec<f32> = y.clone().inner().into_data().try_into_vec().unwrap();
+        let r = 17f32.sqrt();
+        let s = 2f32.sqrt() / r;
+        let want = [3.0 / r, s, s, 2.0 / r, 0.0, 0.0, 0.0, 1.0];
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-6, "{got:?}");
+        }
+        let grads = y.sum().backward();
+        let g: Vec<f32> = f.grad(&grads).unwrap().into_data().try_into_vec().unwrap();
+        assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
     }
 }

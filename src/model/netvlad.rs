@@ -4,23 +4,13 @@
 
 use crate::ops::channel_softmax::channel_softmax;
 use crate::ops::conv_norm::pointwise_norm;
+use crate::ops::l2_normalize::l2_normalize;
 use crate::ops::norm::batch_norm;
 use crate::ops::weighted_sum::weighted_sums;
 use burn::module::{Module, Param};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
-
-/// `x` scaled to unit L2 norm along `dim` (rows of zeros stay zero).
-pub(super) fn l2_normalize<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
-    let norm = x
-        .clone()
-        .powi_scalar(2)
-        .sum_dim(dim)
-        .sqrt()
-        .clamp_min(1e-12);
-    x / norm
-}
 
 /// Context gating: y = x ⊙ σ(BN(x·W)).
 #[derive(Module, Debug)]

@@ -3,12 +3,13 @@
 //! the batch's own keys then overwrite.
 
 use super::{ObjectiveTerm, StepStart};
-use crate::learn::contrastive::{info_nce, l2_normalize};
+use crate::learn::contrastive::info_nce;
 use crate::learn::momentum::momentum_update;
 use crate::learn::pool::FeaturePool;
 use crate::learn::step::{BatchForward, StepState};
 use crate::learn::triplet::mask_tensor;
 use crate::model::encoder::Encoder;
+use crate::ops::l2_normalize::l2_normalize;
 use crate::rng::stream;
 use burn::module::Module;
 use burn::tensor::Tensor;
@@ -41,7 +42,7 @@ impl ObjectiveTerm for AsymmetricContrastive {
             .expect("contrastive steps hold a key encoder");
         let key = momentum_update(key, b.student, cfg.momentum);
         let (_, k) = key.forward(b.clouds.clone());
-        let k = l2_normalize(k); // [2B, D]
+        let k = l2_normalize(k, 1); // [2B, D]
         state.key = Some(key);
         let (half, d) = (n / 2, k.dims()[1]);
         let k_pos = Tensor::cat(
@@ -59,7 +60,7 @@ impl ObjectiveTerm for AsymmetricContrastive {
             &mut state.draws,
         );
         let loss = info_nce(
-            l2_normalize(b.projections.clone()),
+            l2_normalize(b.projections.clone(), 1),
             k_pos,
             pool.tensor(b.device),
             mask_tensor(&drawn, [n, pool.len()], b.device),
