@@ -78,6 +78,7 @@ pub struct LoGG3d {
     head: Linear,
     /// Voxel size in normalised units.
     pub voxel: f32,
+    /// How the per-point features become the descriptor (set by the registry, not saved).
     #[module(skip)]
     pub pooling: Pooling,
 }
