@@ -258,6 +258,7 @@ impl Network for LoGG3d {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::flex_op::test_tensors::vector;
     use crate::ops::sparse::from_coords;
     use burn::tensor::TensorData;
 
@@ -271,7 +272,7 @@ mod tests {
         let f = Tensor::<2>::from_data(data, &device).require_grad();
         let x = from_coords(vec![[0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0]], 2, f.clone());
         let y = second_order_max(x);
-        let got: Vec<f32> = y.clone().inner().into_data().try_into_vec().unwrap();
+        let got = vector(y.clone().inner());
         let r = 17f32.sqrt();
         let s = 2f32.sqrt() / r;
         let want = [3.0 / r, s, s, 2.0 / r, 0.0, 0.0, 0.0, 1.0];
@@ -279,7 +280,7 @@ mod tests {
             assert!((g - w).abs() < 1e-6, "{got:?}");
         }
         let grads = y.sum().backward();
-        let g: Vec<f32> = f.grad(&grads).unwrap().into_data().try_into_vec().unwrap();
+        let g = vector(f.grad(&grads).unwrap());
         assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
     }
 }

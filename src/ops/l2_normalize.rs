@@ -20,11 +20,8 @@ pub fn l2_normalize<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::flex_op::test_tensors::vector;
     use burn::tensor::{Device, TensorData};
-
-    fn values(t: Tensor<2>) -> Vec<f32> {
-        t.into_data().convert::<f32>().try_into_vec().unwrap()
-    }
 
     #[test]
     fn rows_become_unit_and_zero_rows_stay_zero_with_finite_gradients() {
@@ -32,13 +29,13 @@ mod tests {
         let data = TensorData::new(vec![3.0f32, 4.0, 0.0, 0.0], [2, 2]);
         let x = Tensor::<2>::from_data(data, &device).require_grad();
         let y = l2_normalize(x.clone(), 1);
-        assert_eq!(values(y.clone().inner()), vec![0.6, 0.8, 0.0, 0.0]);
+        assert_eq!(vector(y.clone().inner()), vec![0.6, 0.8, 0.0, 0.0]);
         let weights = Tensor::<2>::from_data(
             TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0], [2, 2]),
             &device,
         );
         let grads = (y * weights).sum().backward();
-        let g = values(x.grad(&grads).unwrap());
+        let g = vector(x.grad(&grads).unwrap());
         // d/dx of w·x/|x| at (3, 4) with w = (1, 2): (w − (w·u)u)/|x| = (−0.064, 0.048).
         let expected = [-0.064, 0.048];
         for (got, want) in g[..2].iter().zip(expected) {
@@ -55,6 +52,6 @@ mod tests {
             TensorData::new(vec![3.0f32, 0.0, 4.0, 2.0], [2, 2]),
             &device,
         );
-        assert_eq!(values(l2_normalize(x, 0)), vec![0.6, 0.0, 0.8, 1.0]);
+        assert_eq!(vector(l2_normalize(x, 0)), vec![0.6, 0.0, 0.8, 1.0]);
     }
 }
