@@ -13,6 +13,7 @@
 //! ([`super::pool`]); both give the same numbers (tests there).
 
 use crate::ops::flex_op::{contiguous, dims, owned, values};
+use crate::ops::log2_exp2::{exp2, log2};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -23,7 +24,6 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex};
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
-use simdeez::math::SimdMathF32Core;
 use simdeez::prelude::*;
 use simdeez::simd_runtime_generate;
 use std::sync::Arc;
@@ -137,8 +137,8 @@ simd_runtime_generate!(
     /// f64; when `slopes` is given (the cloud's rows in order, [rows, C]), each value's slope
     /// x'^(p−1) = v / x' where x ≥ eps (0 elsewhere) into it. Row by row, a vector of
     /// channels at a time, at the widest vectors the CPU has (chosen at run time; a portable
-    /// build of `wide` has SSE2's four lanes only): the logarithms and exponentials are most
-    /// of the fused GeM's time.
+    /// build of `wide` has SSE2's four lanes only): the logarithms and exponentials
+    /// ([`crate::ops::log2_exp2`]) are most of the fused GeM's time.
     fn cloud_sums(
         xs: &[f32],
         c: usize,
@@ -163,8 +163,8 @@ simd_runtime_generate!(
                     .map(|s| &mut s[(g * GROUP + j) * c..][..c]);
                 for at in (0..whole).step_by(lanes) {
                     let x = S::Vf32::load_from_slice(&row[at..]);
-                    let log2 = x.max(epsv).log2_u35();
-                    let v = (log2 * pv).exp2_u35();
+                    let log2 = log2::<S>(x.max(epsv));
+                    let v = exp2::<S>(log2 * pv);
                     let s = S::Vf32::load_from_slice(&group_powers[at..]) + v;
                     let t = S::Vf32::load_from_slice(&group_logs[at..]) + v * log2;
                     s.copy_to_slice(&mut group_powers[at..]);
