@@ -11,6 +11,7 @@
 //! dtypes take the composition; both give the same numbers (tests below).
 
 use super::flex_op::{self, contiguous, dims, owned, values};
+use super::log2_exp2::exp2;
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -22,7 +23,6 @@ use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Shape, Tensor};
 use rayon::prelude::*;
-use simdeez::math::SimdMathF32Core;
 use simdeez::prelude::*;
 use simdeez::simd_runtime_generate;
 use wide::f32x8;
@@ -116,9 +116,7 @@ simd_runtime_generate!(
         let (shift, scale) = (S::Vf32::set1(peak), S::Vf32::set1(std::f32::consts::LOG2_E));
         for at in (0..whole).step_by(lanes) {
             let x = S::Vf32::load_from_slice(&row[at..]);
-            ((x - shift) * scale)
-                .exp2_u35()
-                .copy_to_slice(&mut row[at..]);
+            exp2::<S>((x - shift) * scale).copy_to_slice(&mut row[at..]);
         }
         for x in &mut row[whole..] {
             *x = ((*x - peak) * std::f32::consts::LOG2_E).exp2();

@@ -1,5 +1,5 @@
 //! The base-2 logarithm and exponential of a vector of f32, for the fused operations whose time
-//! they are: GeM's powers x^p = 2^(p·log2 x).
+//! they are: GeM's powers x^p = 2^(p·log2 x) and attention's softmax.
 //!
 //! simdeez's `log2_u35` and `exp2_u35` take about 3× as long on an AVX2 core, at no better
 //! accuracy (`cargo run --release --example log_exp_timing` times the two side by side and

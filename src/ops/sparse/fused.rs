@@ -14,6 +14,7 @@
 //! below and the dense-convolution oracle in `tests/sparse.rs`).
 
 use super::kernel_map::Pairs;
+use super::pair_products::{add_pair_products, padded, PAD};
 use crate::ops::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -84,9 +85,9 @@ impl SharedRows {
     /// Row `r` of `width` values.
     ///
     /// # Safety
-    /// The row lies inside the buffer and no one else reads or writes it meanwhile.
-    #[allow(clippy::mut_from_ref)]
-    unsafe fn row(&self, r: usize, width: usize) -> &mut [f32] {
+    /// The row lies inside the buffer, which outlives `'a`, and no one else reads or writes
+    /// it meanwhile.
+    unsafe fn row<'a>(self, r: usize, width: usize) -> &'a mut [f32] {
         std::slice::from_raw_parts_mut(self.0.add(r * width), width)
     }
 }
@@ -146,23 +147,46 @@ fn prefetch_row(row: *const f32, width: usize, level: Level) {
     let _ = (row, width, level);
 }
 
-/// dst[to[j]] += src[from[j]] · matrix for every j, `matrix`: [src width, dst width], in
-/// blocks of [`BLOCK`] pairs on the calling thread, `buffers` reused from block to block.
+/// Values of an offset's padded weight that [`add_pair_products`] takes: up to 16 KB, which
+/// stays in a core's L1 cache beside the rows the pairs read (64 × 64, but not LoGG3D-Net's
+/// 163 × 163 or MinkLoc3D's 64 × 256, which the product's own blocking serves better).
+const DIRECT_WEIGHT: usize = 4096;
+
+/// How an offset's products are made.
+#[derive(Clone, Copy)]
+enum Products<'w> {
+    /// Each pair's rows read where they lie ([`add_pair_products`]), from the weight as
+    /// [`padded`] gives it.
+    Direct(&'w [f32]),
+    /// Each block's rows gathered into a buffer, multiplied by the weight and added from a
+    /// second buffer.
+    Gathered(Matrix<'w>),
+}
+
+/// What [`add_products`] reuses from block to block on one thread.
+#[derive(Default)]
+struct Buffers<'a> {
+    gathered: Vec<f32>,
+    products: Vec<f32>,
+    rows: Vec<&'a mut [f32]>,
+}
+
+/// dst[to[j]] += src[from[j]] · W for every j, W [src width, dst width], in blocks of
+/// [`BLOCK`] pairs on the calling thread.
 ///
 /// # Safety
-/// Every row of `to` lies inside `dst`, and no other thread reads or writes those rows
-/// meanwhile.
-unsafe fn add_products(
+/// Every row of `to` lies inside `dst`, no row appears twice in `to`, and no other thread
+/// reads or writes those rows meanwhile.
+unsafe fn add_products<'a>(
     (src, src_width): (&[f32], usize),
     (dst, dst_width): (SharedRows, usize),
     (from, to): (&[i64], &[i64]),
-    matrix: Matrix,
-    (gathered, products): &mut (Vec<f32>, Vec<f32>),
+    weight: Products,
+    buffers: &mut Buffers<'a>,
 ) {
     for (from, to) in from.chunks(BLOCK).zip(to.chunks(BLOCK)) {
-        gather(src, src_width, from, gathered);
-        // The destination rows arrive in the L2 cache while the product runs (scattered
-        // rows, each a cache miss when the adds below first touch it).
+        // The destination rows arrive in the L2 cache while the products before them run
+        // (scattered rows, each a cache miss when first touched).
         for &r in to {
             prefetch_row(
                 dst.0.wrapping_add(r as usize * dst_width),
@@ -170,19 +194,34 @@ unsafe fn add_products(
                 Level::L2,
             );
         }
-        products.resize(from.len() * dst_width, 0.0);
-        let a = Matrix::row_major(gathered, src_width);
-        gemm(
-            a,
-            matrix,
-            products,
-            (from.len(), src_width, dst_width),
-            false,
-        );
-        for (&r, p) in to.iter().zip(products.chunks_exact(dst_width)) {
-            // SAFETY: the caller's promise for the rows of `to`.
-            let row = unsafe { dst.row(r as usize, dst_width) };
-            row.iter_mut().zip(p).for_each(|(d, &v)| *d += v);
+        match weight {
+            Products::Direct(w) => {
+                for &r in from {
+                    let row = src.as_ptr().wrapping_add(r as usize * src_width);
+                    prefetch_row(row, src_width, Level::L2);
+                }
+                let rows = &mut buffers.rows;
+                rows.clear();
+                // SAFETY: the caller's promise for the rows of `to`, each taken once.
+                rows.extend(
+                    to.iter()
+                        .map(|&r| unsafe { dst.row(r as usize, dst_width) }),
+                );
+                add_pair_products(src, src_width, from, w, dst_width, rows);
+            }
+            Products::Gathered(matrix) => {
+                let (gathered, products) = (&mut buffers.gathered, &mut buffers.products);
+                gather(src, src_width, from, gathered);
+                products.resize(from.len() * dst_width, 0.0);
+                let a = Matrix::row_major(gathered, src_width);
+                let shape = (from.len(), src_width, dst_width);
+                gemm(a, matrix, products, shape, false);
+                for (&r, p) in to.iter().zip(products.chunks_exact(dst_width)) {
+                    // SAFETY: the caller's promise for the rows of `to`.
+                    let row = unsafe { dst.row(r as usize, dst_width) };
+                    row.iter_mut().zip(p).for_each(|(d, &v)| *d += v);
+                }
+            }
         }
     }
 }
@@ -245,6 +284,29 @@ fn add_all_offsets(
         (pairs.out_len, cin, cout)
     };
     let matrix = |k| offset_matrix(values(&w), k, (cin, cout), backward);
+    // Each offset's weight as [src width, dst width] (the backward's transposed), padded,
+    // where the direct products take it.
+    let direct = src_width * dst_width.div_ceil(PAD) * PAD <= DIRECT_WEIGHT;
+    let weights: Vec<f32> = match direct {
+        false => vec![],
+        true => values(&w)
+            .chunks_exact(cin * cout)
+            .flat_map(|wk| match backward {
+                false => padded(wk, cout),
+                true => {
+                    let t: Vec<f32> = (0..cout * cin)
+                        .map(|j| wk[j % cin * cout + j / cin])
+                        .collect();
+                    padded(&t, cin)
+                }
+            })
+            .collect(),
+    };
+    let per_offset = weights.len() / pairs.offsets.len().max(1);
+    let products = |k: usize| match direct {
+        true => Products::Direct(&weights[k * per_offset..(k + 1) * per_offset]),
+        false => Products::Gathered(matrix(k)),
+    };
     // The identity offset writes every row first, so the buffer needs no zeroing.
     let mut dst = match pairs.identity {
         Some(k) => flex_op::products_by_rows(values(&src), matrix(k), (rows, src_width, dst_width)),
@@ -254,25 +316,24 @@ fn add_all_offsets(
     // own rows, offsets in order.
     let parts = pairs.row_parts(backward);
     let rows_of = SharedRows(dst.as_mut_ptr());
-    (0..parts.parts).into_par_iter().for_each_init(
-        || (Vec::new(), Vec::new()),
-        |buffers, p| {
+    (0..parts.parts)
+        .into_par_iter()
+        .for_each_init(Buffers::default, |buffers, p| {
             for (k, grouped) in parts.offsets.iter().enumerate() {
                 let (from, to) = grouped.part(p);
-                // SAFETY: `RowParts` checked that every row of `to` lies below `rows`, and
-                // part p's rows belong to part p alone.
+                // SAFETY: `RowParts` checked that every row of `to` lies below `rows`, and part
+                // p's rows belong to part p alone; an offset pairs each row once.
                 unsafe {
                     add_products(
                         (values(&src), src_width),
                         (rows_of, dst_width),
                         (from, to),
-                        matrix(k),
+                        products(k),
                         buffers,
                     )
                 };
             }
-        },
-    );
+        });
     owned(dst, Shape::new([rows, dst_width]))
 }
 
@@ -419,11 +480,15 @@ mod tests {
     }
 
     /// Output, feature gradient and weight gradient of Σ conv(x, w) · r through the map of
-    /// (`kernel`, `kind`), by the fused operation or the composition; a gradient not asked
-    /// for (`want`: features, weight) comes back empty.
-    fn run(kernel: usize, kind: MapKind, fuse: bool, want: (bool, bool)) -> [Vec<f32>; 3] {
+    /// (`kernel`, `kind`) between `widths` (in, out), by the fused operation or the
+    /// composition; a gradient not asked for (`want`: features, weight) comes back empty.
+    fn run(
+        (kernel, kind): (usize, MapKind),
+        (cin, cout): (usize, usize),
+        fuse: bool,
+        want: (bool, bool),
+    ) -> [Vec<f32>; 3] {
         let train = Device::flex().autodiff();
-        let (cin, cout) = (5, 7);
         let coords = coords(kernel as u64);
         let probe = from_coords(coords.clone(), 2, Tensor::zeros([coords.len(), 1], &train));
         let (map, rows) = match kind {
@@ -463,21 +528,27 @@ mod tests {
         (2, MapKind::Up),
     ];
 
+    /// Widths whose weights take the direct products, and wider ones, gathered.
+    const WIDTHS: [(usize, usize); 2] = [(5, 7), (70, 66)];
+
     #[test]
     fn fused_convolution_equals_the_composition_forward_and_backward() {
-        for (kernel, kind) in MAPS {
-            for want in [(true, true), (true, false), (false, true)] {
-                let fused = run(kernel, kind, true, want);
-                let composed = run(kernel, kind, false, want);
+        let ([narrow, wide], all) = (WIDTHS, (true, true));
+        assert!(narrow.0 * PAD <= DIRECT_WEIGHT && wide.0 * wide.1 > DIRECT_WEIGHT);
+        let cases = [(true, false), (false, true), all].map(|want| (narrow, want));
+        for map @ (kernel, kind) in MAPS {
+            for (widths, want) in cases.into_iter().chain([(wide, all)]) {
+                let fused = run(map, widths, true, want);
+                let composed = run(map, widths, false, want);
                 // Output rows enough for several blocks per offset.
                 assert!(
-                    fused[0].len() / 7 > 8 * BLOCK,
+                    fused[0].len() / widths.1 > 8 * BLOCK,
                     "{kind:?} k={kernel}: too small"
                 );
                 assert_eq!(fused[1].is_empty(), !want.0);
                 assert_eq!(fused[2].is_empty(), !want.1);
                 let names = ["output", "features grad", "weight grad"];
-                let what = format!("{kind:?} k={kernel} {want:?}");
+                let what = format!("{kind:?} k={kernel} {widths:?} {want:?}");
                 assert_all_fused_equal(&names, &fused, &composed, &what);
             }
         }
@@ -487,13 +558,13 @@ mod tests {
     fn fused_gradients_are_the_same_in_every_run() {
         // Blocks of pairs run on whichever thread is free; the numbers must not depend on
         // which, or a resumed run would not retrace an uninterrupted one.
-        for (kernel, kind) in MAPS {
-            let first = run(kernel, kind, true, (true, true));
-            for _ in 0..3 {
-                assert!(
-                    first == run(kernel, kind, true, (true, true)),
-                    "{kind:?} k={kernel}"
-                );
+        for map in MAPS {
+            for widths in WIDTHS {
+                let first = run(map, widths, true, (true, true));
+                for _ in 0..3 {
+                    let again = run(map, widths, true, (true, true));
+                    assert!(first == again, "{map:?} {widths:?}");
+                }
             }
         }
     }

@@ -6,6 +6,7 @@ pub mod conv;
 pub mod coords;
 pub mod fused;
 pub mod kernel_map;
+pub mod pair_products;
 pub mod pool;
 pub mod row_parts;
 pub mod tensor;
