@@ -35,7 +35,7 @@ pub fn log2<S: Simd>(x: S::Vf32) -> S::Vf32 {
 /// 2^f = e^(f·ln 2) = Σ (ln 2)ᵏ / k! · fᵏ: the coefficients, k = 0 to 7.
 const EXP2_SERIES: [f32; 8] = [
     1.0,
-    0.693_147_2,
+    std::f32::consts::LN_2,
     0.240_226_5,
     0.055_504_11,
     0.009_618_129,

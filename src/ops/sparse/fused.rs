@@ -3,8 +3,9 @@
 //! Composed from Burn's ops ([`super::conv`]), a convolution gathers every pair's input row
 //! into one large tensor, multiplies, and index-adds the products into a copy of the output;
 //! its backward allocates a gradient the size of the whole gather. Here the pairs of one
-//! offset are cut into blocks that stay in cache: each block gathers its rows, multiplies them
-//! by the offset's weights and adds the products straight into the output rows. The output
+//! offset are cut into blocks that stay in cache, and each block's products go straight into
+//! the output rows: read from the rows where they lie when the offset's weight fits in L1
+//! ([`super::pair_products`]), else gathered into a buffer and multiplied there. The output
 //! rows are cut into parts ([`super::row_parts`]) and one task per part runs every offset for
 //! its own rows, so tasks write disjoint rows without locks and each row sums its offsets in
 //! offset order. The backward runs the same loop with input and output swapped (input
@@ -201,13 +202,14 @@ unsafe fn add_products<'a>(
                     prefetch_row(row, src_width, Level::L2);
                 }
                 let rows = &mut buffers.rows;
-                rows.clear();
-                // SAFETY: the caller's promise for the rows of `to`, each taken once.
+                // SAFETY: the caller's promise for the rows of `to`, each taken once, and
+                // let go of before the next block takes its own.
                 rows.extend(
                     to.iter()
                         .map(|&r| unsafe { dst.row(r as usize, dst_width) }),
                 );
                 add_pair_products(src, src_width, from, w, dst_width, rows);
+                rows.clear();
             }
             Products::Gathered(matrix) => {
                 let (gathered, products) = (&mut buffers.gathered, &mut buffers.products);
