@@ -15,7 +15,7 @@
 //! below and the dense-convolution oracle in `tests/sparse.rs`).
 
 use super::kernel_map::Pairs;
-use super::pair_products::{add_pair_products, padded, PAD};
+use super::pair_products::{add_pair_products, padded, padded_width};
 use crate::ops::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -288,7 +288,7 @@ fn add_all_offsets(
     let matrix = |k| offset_matrix(values(&w), k, (cin, cout), backward);
     // Each offset's weight as [src width, dst width] (the backward's transposed), padded,
     // where the direct products take it.
-    let direct = src_width * dst_width.div_ceil(PAD) * PAD <= DIRECT_WEIGHT;
+    let direct = src_width * padded_width(dst_width) <= DIRECT_WEIGHT;
     let weights: Vec<f32> = match direct {
         false => vec![],
         true => values(&w)
@@ -536,7 +536,8 @@ mod tests {
     #[test]
     fn fused_convolution_equals_the_composition_forward_and_backward() {
         let ([narrow, wide], all) = (WIDTHS, (true, true));
-        assert!(narrow.0 * PAD <= DIRECT_WEIGHT && wide.0 * wide.1 > DIRECT_WEIGHT);
+        let weight = |(cin, cout): (usize, usize)| cin * padded_width(cout);
+        assert!(weight(narrow) <= DIRECT_WEIGHT && weight(wide) > DIRECT_WEIGHT);
         let cases = [(true, false), (false, true), all].map(|want| (narrow, want));
         for map @ (kernel, kind) in MAPS {
             for (widths, want) in cases.into_iter().chain([(wide, all)]) {

@@ -20,9 +20,14 @@ const PAIRS: usize = 4;
 /// 16 lanes): the last columns of a row are a whole vector too.
 pub const PAD: usize = 16;
 
+/// The width of a padded row of `columns` values.
+pub fn padded_width(columns: usize) -> usize {
+    columns.div_ceil(PAD) * PAD
+}
+
 /// `w` [rows, cout] row-major, each row padded with zeros to a multiple of [`PAD`] columns.
 pub fn padded(w: &[f32], cout: usize) -> Vec<f32> {
-    let stride = cout.div_ceil(PAD) * PAD;
+    let stride = padded_width(cout);
     let mut out = vec![0.0; w.len() / cout.max(1) * stride];
     for (o, w) in out.chunks_exact_mut(stride).zip(w.chunks_exact(cout)) {
         o[..cout].copy_from_slice(w);
@@ -42,7 +47,7 @@ simd_runtime_generate!(
         rows: &mut [&mut [f32]],
     ) {
         assert_eq!(from.len(), rows.len());
-        let stride = cout.div_ceil(PAD) * PAD;
+        let stride = padded_width(cout);
         assert_eq!(w.len(), cin * stride, "a padded [cin, cout] weight");
         let input = |r: i64| &src[r as usize * cin..][..cin];
         let mut groups = rows.chunks_exact_mut(PAIRS);
