@@ -10,7 +10,7 @@
 //! (Burn's own `module::attention` is fused on flex for inference only.) Other backends and
 //! dtypes take the composition; both give the same numbers (tests below).
 
-use super::flex_op::{self, contiguous, dims, owned, values};
+use super::flex_op::{self, contiguous, dims, owned, transposed, values};
 use super::log2_exp2::exp2;
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -125,17 +125,6 @@ simd_runtime_generate!(
         row.iter_mut().for_each(|x| *x /= total);
     }
 );
-
-/// `m` [n, d] row-major as [d, n]: each channel's values along the keys, contiguous.
-fn transposed(m: &[f32], n: usize, d: usize) -> Vec<f32> {
-    let mut t = vec![0.0; n * d];
-    for (j, row) in m[..n * d].chunks_exact(d).enumerate() {
-        for (c, &x) in row.iter().enumerate() {
-            t[c * n + j] = x;
-        }
-    }
-    t
-}
 
 impl AttentionOps for Flex {
     fn scaled_attention(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> (FlexTensor, FlexTensor) {

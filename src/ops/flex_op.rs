@@ -317,6 +317,17 @@ pub fn products_per_cloud<'s>(
     fresh_products(clouds * m, (m, k, n), |b, _| product(b))
 }
 
+/// `m` [n, d] row-major as [d, n]: each column's values contiguous.
+pub fn transposed(m: &[f32], n: usize, d: usize) -> Vec<f32> {
+    let mut t = vec![0.0; n * d];
+    for (j, row) in m[..n * d].chunks_exact(d).enumerate() {
+        for (c, &x) in row.iter().enumerate() {
+            t[c * n + j] = x;
+        }
+    }
+    t
+}
+
 /// `a · b` for a row-major `a` of [rows, k], into a fresh [rows, n] buffer, blocks of rows in
 /// parallel.
 pub fn products_by_rows(a: &[f32], b: Matrix, (rows, k, n): (usize, usize, usize)) -> Vec<f32> {

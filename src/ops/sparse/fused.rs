@@ -16,7 +16,7 @@
 
 use super::kernel_map::Pairs;
 use super::pair_products::{add_pair_products, padded, padded_width};
-use crate::ops::flex_op::{self, contiguous, dims, gemm, owned, values, Matrix};
+use crate::ops::flex_op::{self, contiguous, dims, gemm, owned, transposed, values, Matrix};
 use crate::profile;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -295,12 +295,7 @@ fn add_all_offsets(
             .chunks_exact(cin * cout)
             .flat_map(|wk| match backward {
                 false => padded(wk, cout),
-                true => {
-                    let t: Vec<f32> = (0..cout * cin)
-                        .map(|j| wk[j % cin * cout + j / cin])
-                        .collect();
-                    padded(&t, cin)
-                }
+                true => padded(&transposed(wk, cin, cout), cin),
             })
             .collect(),
     };
